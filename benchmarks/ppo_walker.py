@@ -10,7 +10,9 @@ evaluation returns, side by side, with ratios.
 
     python benchmarks/ppo_walker.py [--steps 2000000] [--eval-every 1000000] [--episodes 20]
 
-Needs the ``bench`` extra (stable-baselines3).
+Our environments are stepped by :class:`course_lib.envs.vector.ParallelVectorEnv` workers
+(both cores; identical results to a synchronous vector env) unless ``--sync``; SB3 uses
+rl-zoo's default ``DummyVecEnv``. Needs the ``bench`` extra (stable-baselines3).
 """
 
 from __future__ import annotations
@@ -45,8 +47,10 @@ def evaluate_policy(act, episodes: int, seed: int) -> np.ndarray:
     return total
 
 
-def run_ours(steps: int, eval_every: int, episodes: int, seed: int) -> dict:
-    cfg = ppo.PPOConfig(**ZOO, total_steps=steps, seed=seed)
+def run_ours(steps: int, eval_every: int, episodes: int, seed: int, async_envs: bool) -> dict:
+    rollout = ZOO["n_envs"] * ZOO["n_steps"]
+    steps = -(-steps // rollout) * rollout  # whole rollouts, at least `steps` (as SB3's learn does)
+    cfg = ppo.PPOConfig(**ZOO, total_steps=steps, seed=seed, async_envs=async_envs)
     marks, evals, eval_seconds = list(range(eval_every, steps + 1, eval_every)), {}, [0.0]
 
     def callback(history, agent):
@@ -102,16 +106,21 @@ def main() -> None:
     ap.add_argument("--eval-every", type=int, default=1_000_000)
     ap.add_argument("--episodes", type=int, default=20)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--sync", action="store_true",
+                    help="step our environments in this process (default: ParallelVectorEnv "
+                         "workers, both cores; the results are identical, only the speed differs)")
     ap.add_argument("--json", help="also write the figures to this file")
     args = ap.parse_args()
     torch.set_num_threads(1)  # the same for both: small networks, one thread is fastest
-    ours = run_ours(args.steps, args.eval_every, args.episodes, args.seed)
+    ours = run_ours(args.steps, args.eval_every, args.episodes, args.seed, not args.sync)
     sb3 = run_sb3(args.steps, args.eval_every, args.episodes, args.seed)
     import stable_baselines3
 
     print(f"\n{datetime.date.today()}  {platform.machine()}, {os.cpu_count()} CPUs, torch "
           f"{torch.__version__}, stable-baselines3 {stable_baselines3.__version__}")
-    print(f"PPO on BipedalWalker-v3, rl-zoo hyperparameters, {args.steps:,} steps, seed {args.seed}")
+    print(f"PPO on BipedalWalker-v3, rl-zoo hyperparameters, {args.steps:,} steps, seed {args.seed}; "
+          f"ours: {'SyncVectorEnv' if args.sync else 'ParallelVectorEnv (2 workers)'}, "
+          f"SB3: DummyVecEnv (rl-zoo's default), both one torch thread")
     print(f"  env steps per second: ours {ours['fps']:.0f}, SB3 {sb3['fps']:.0f}, "
           f"ratio {ours['fps'] / sb3['fps']:.2f}x (goal >= 1.5x)")
     print(f"  training time: ours {ours['seconds'] / 60:.1f} min, SB3 {sb3['seconds'] / 60:.1f} min")

@@ -136,3 +136,25 @@ def test_save_load_round_trip(pendulum_run, tmp_path):
 def test_evaluation_does_not_depend_on_batching(pendulum_run):
     agent, _ = pendulum_run
     np.testing.assert_allclose(evaluate(agent, 4, seed=1, n_envs=1), evaluate(agent, 4, seed=1, n_envs=3))
+
+
+def test_log_std_bounds_clamp_exploration():
+    net = ActorCritic(3, 2, log_std_init=0.0, log_std_bounds=(-2.0, -0.5))
+    assert torch.equal(net.log_std, torch.full((2,), -0.5))
+    net.entropy().backward()  # beyond the bound: no gradient pushes it further
+    assert torch.equal(net._log_std.grad, torch.zeros(2))
+
+
+def test_training_can_continue_from_an_agent(pendulum_run, tmp_path):
+    agent, _ = pendulum_run
+    cfg = PPOConfig(**{**PENDULUM, "total_steps": 2048, "lr": 0.0})  # lr 0: nothing may change
+    again, _ = train(cfg, progress=False, init=agent)
+    for (k, a), b in zip(agent.net.state_dict().items(), again.net.state_dict().values()):
+        torch.testing.assert_close(a, b, msg=k)
+    # the observation statistics carry over (and keep being updated)
+    assert again.obs_norm.rms.count > agent.obs_norm.rms.count
+    agent.save(tmp_path / "a.pt")
+    sd = torch.load(tmp_path / "a.pt", weights_only=True)
+    sd["state_dict"]["log_std"] = sd["state_dict"].pop("_log_std")  # a checkpoint of an older version
+    torch.save(sd, tmp_path / "old.pt")
+    np.testing.assert_array_equal(PPOAgent.load(tmp_path / "old.pt").act(np.zeros(3)), agent.act(np.zeros(3)))

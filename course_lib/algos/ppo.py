@@ -47,7 +47,8 @@ class PPOConfig:
     n_epochs: int = 10
     batch_size: int = 64  # minibatch size
     lr: float = 3e-4
-    anneal_lr: bool = False
+    anneal_lr: bool = False  # decay lr linearly to zero over lr_decay_steps (default: total_steps)
+    lr_decay_steps: int | None = None
     clip: float = 0.18  # ε of eq. (27)
     clip_value: float | None = None  # ε of eq. (35); None: the plain squared error
     ent_coef: float = 0.0
@@ -58,6 +59,7 @@ class PPOConfig:
     norm_reward: bool = True
     hidden: tuple[int, ...] = (64, 64)
     log_std_init: float = 0.0
+    log_std_bounds: tuple[float, float] | None = None  # keep log σ in [lo, hi] (None: free)
     async_envs: bool = False  # step the environments in worker processes (both cores)
     env_kwargs: dict = field(default_factory=dict)
     seed: int = 0
@@ -148,11 +150,20 @@ _HALF_LOG_2PI = 0.5 * float(np.log(2 * np.pi))
 class ActorCritic(nn.Module):
     """π_θ(a|s) = N(μ_θ(s), diag(exp(log σ))²) and V_φ(s), two separate networks."""
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden=(64, 64), log_std_init: float = 0.0):
+    def __init__(self, obs_dim: int, act_dim: int, hidden=(64, 64), log_std_init: float = 0.0,
+                 log_std_bounds: tuple[float, float] | None = None):
         super().__init__()
         self.mu = mlp(obs_dim, hidden, act_dim, out_gain=0.01)
-        self.log_std = nn.Parameter(torch.full((act_dim,), float(log_std_init)))
+        self._log_std = nn.Parameter(torch.full((act_dim,), float(log_std_init)))
+        self.bounds = tuple(log_std_bounds) if log_std_bounds is not None else None
         self.v = mlp(obs_dim, hidden, 1, out_gain=1.0)
+
+    @property
+    def log_std(self) -> torch.Tensor:
+        """log σ, clamped to ``log_std_bounds`` if given (exploration neither dies nor explodes)."""
+        if self.bounds is None:
+            return self._log_std
+        return self._log_std.clamp(*self.bounds)
 
     def dist(self, obs: torch.Tensor) -> torch.distributions.Normal:
         return torch.distributions.Normal(self.mu(obs), self.log_std.exp())
@@ -299,11 +310,16 @@ class PPOAgent:
     @classmethod
     def load(cls, path: str | Path) -> PPOAgent:
         ck = torch.load(path, map_location="cpu", weights_only=True)
-        cfg = PPOConfig(**{**ck["config"], "hidden": tuple(ck["config"]["hidden"])})
+        c = dict(ck["config"])
+        c["hidden"] = tuple(c["hidden"])
+        if c.get("log_std_bounds") is not None:
+            c["log_std_bounds"] = tuple(c["log_std_bounds"])
+        cfg = PPOConfig(**c)
         low, high = np.asarray(ck["action_low"]), np.asarray(ck["action_high"])
         obs_dim = len(ck["obs_rms"]["mean"])
-        net = ActorCritic(obs_dim, len(low), cfg.hidden, cfg.log_std_init)
-        net.load_state_dict(ck["state_dict"])
+        net = ActorCritic(obs_dim, len(low), cfg.hidden, cfg.log_std_init, cfg.log_std_bounds)
+        net.load_state_dict({("_log_std" if k == "log_std" else k): v  # older checkpoints
+                             for k, v in ck["state_dict"].items()})
         norm = ObsNormalizer(obs_dim, ck["norm_obs"])
         norm.rms = RunningMeanStd.from_state(ck["obs_rms"])
         return cls(net, norm, cfg, low, high)
@@ -311,7 +327,7 @@ class PPOAgent:
 
 def train(config: PPOConfig, progress: bool = True,
           callback: Callable[[dict, PPOAgent], None] | None = None,
-          update_fn: Callable | None = None) -> tuple[PPOAgent, dict]:
+          update_fn: Callable | None = None, init: PPOAgent | None = None) -> tuple[PPOAgent, dict]:
     """Train PPO; returns ``(agent, history)``.
 
     ``history`` has one entry per update (lists): ``steps``, ``episode_return`` (mean
@@ -321,8 +337,8 @@ def train(config: PPOConfig, progress: bool = True,
     ``seconds`` (wall time so far); and ``all_returns``, the return of every finished
     episode in order. ``callback(history, agent)`` is called after every update (e.g. to
     evaluate or to draw a live curve). ``update_fn`` replaces :func:`ppo_minibatch_update`
-    (same signature; exercise 4-3). Deterministic per seed on CPU with synchronous
-    environments.
+    (same signature; exercise 4-3). ``init`` continues from a trained agent (its networks
+    and observation statistics). Deterministic per seed on CPU.
     """
     update_fn = update_fn or ppo_minibatch_update
     cfg = config
@@ -332,12 +348,18 @@ def train(config: PPOConfig, progress: bool = True,
     obs_dim = env.single_observation_space.shape[0]
     act_space = env.single_action_space
     act_dim = act_space.shape[0]
-    net = ActorCritic(obs_dim, act_dim, cfg.hidden, cfg.log_std_init)
+    net = ActorCritic(obs_dim, act_dim, cfg.hidden, cfg.log_std_init, cfg.log_std_bounds)
+    if init is not None:  # continue from a trained agent: its weights and observation statistics
+        net.load_state_dict(init.net.state_dict())
+        if init.obs_norm.enabled != cfg.norm_obs:
+            raise ValueError("init agent and config disagree on observation normalization")
     try:  # the fused CPU/GPU kernel is a quarter faster on these small networks
         optim = torch.optim.Adam(net.parameters(), lr=cfg.lr, eps=1e-5, fused=True)
     except (RuntimeError, TypeError):  # pragma: no cover - older torch
         optim = torch.optim.Adam(net.parameters(), lr=cfg.lr, eps=1e-5)
     obs_norm = ObsNormalizer(obs_dim, cfg.norm_obs)
+    if init is not None:
+        obs_norm.rms = RunningMeanStd.from_state(init.obs_norm.rms.state())
     ret_rms, running_ret = RunningMeanStd(), np.zeros(cfg.n_envs)
     agent = PPOAgent(net, obs_norm, cfg, act_space.low.astype(np.float64),
                      act_space.high.astype(np.float64))
@@ -368,7 +390,8 @@ def train(config: PPOConfig, progress: bool = True,
     steps = 0
     for update in range(n_updates):
         t0 = time.perf_counter()
-        lr = cfg.lr * (1.0 - update / n_updates) if cfg.anneal_lr else cfg.lr
+        horizon = cfg.lr_decay_steps or n_updates * N * T
+        lr = cfg.lr * max(0.0, 1.0 - update * N * T / horizon) if cfg.anneal_lr else cfg.lr
         for g in optim.param_groups:
             g["lr"] = lr
         finished = []

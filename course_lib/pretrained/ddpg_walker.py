@@ -2,7 +2,7 @@
 
 ``rlcourse train ddpg-walker [--seed S]`` runs plain DDPG (lecture 03's
 :class:`~course_lib.algos.ddpg.DDPGAgent` with a uniform replay buffer, no goals, no HER)
-with the walker paper's network size (400 and 300 units) for :data:`STEPS` steps, and
+for :data:`STEPS` steps, and
 writes ``ddpg_walker.json``: command, seed, steps, wall time, the paper's figures (max
 average reward over 100 consecutive episodes, max episode reward) and a deterministic
 evaluation, and ``ddpg_walker.pt`` (the actor only, for ``rlcourse eval ddpg-walker``).
@@ -18,9 +18,12 @@ from pathlib import Path
 HERE = Path(__file__).parent
 RECORD = HERE / "ddpg_walker.json"
 CHECKPOINT = HERE / "ddpg_walker.pt"
-STEPS = 300_000
-CONFIG = dict(total_steps=STEPS, gamma=0.99, tau=0.005, batch_size=256, buffer_size=300_000,
-              actor_lr=1e-3, critic_lr=1e-3, action_noise=0.1, hidden=(400, 300),
+STEPS = 200_000
+#: Plain DDPG with lecture 03's update (γ 0.99 for the walker's long episodes, Table 3's τ,
+#: learning rate and noise); 256 x 256 networks and minibatches of 128 keep one update near
+#: 3 ms on a CPU core (the paper's 400 x 300 costs about 10 ms).
+CONFIG = dict(total_steps=STEPS, gamma=0.99, tau=0.005, batch_size=128, buffer_size=STEPS,
+              actor_lr=1e-3, critic_lr=1e-3, action_noise=0.1, hidden=(256, 256),
               learning_starts=10_000)
 EVAL_SEED, EVAL_EPISODES = 1_000, 20
 

@@ -20,15 +20,16 @@ RECORD = HERE / "ppo_walker.json"
 EVAL_SEED = 1_000
 EVAL_EPISODES = 100
 
-#: The configuration of the shipped checkpoint (see benchmarks/RESULTS.md for how it was chosen).
-CONFIG = dict(env_id="BipedalWalker-v3", n_envs=32, n_steps=2048, total_steps=10_000_000,
+#: The configuration of the shipped checkpoint: rl-zoo's hyperparameters for the walker
+#: (32 envs x 2048 steps, minibatch 64, lr 3e-4, gamma 0.999, clip 0.18), the learning rate
+#: annealed linearly on a 10M-step schedule, stopped after 3M steps (46 updates). In our
+#: 10M-step run the deterministic policy was best there and then degraded while log sigma
+#: grew again; faster settings (16 x 256 steps, minibatch 512, lr 1e-3, gamma 0.99) learn
+#: in 1-2M steps but collapse sigma and fall more often (benchmarks/RESULTS.md).
+CONFIG = dict(env_id="BipedalWalker-v3", n_envs=32, n_steps=2048, total_steps=46 * 32 * 2048,
               gamma=0.999, lam=0.95, n_epochs=10, batch_size=64, lr=3e-4, anneal_lr=True,
-              clip=0.18, ent_coef=0.0, vf_coef=0.5, max_grad_norm=0.5, norm_obs=True,
-              norm_reward=True, hidden=(64, 64))
-
-#: What fast mode changes for a short demonstration run (it learns to stay up within ~130k steps).
-FAST_OVERRIDES = dict(n_envs=16, n_steps=256, batch_size=512, lr=1e-3, gamma=0.99)
-
+              lr_decay_steps=152 * 32 * 2048, clip=0.18, ent_coef=0.0, vf_coef=0.5,
+              max_grad_norm=0.5, norm_obs=True, norm_reward=True, hidden=(64, 64))
 
 def moving_average_max(returns: list[float], window: int = 100) -> float:
     """The paper's "max average reward": the best mean of ``window`` consecutive episodes."""
