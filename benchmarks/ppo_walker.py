@@ -85,16 +85,26 @@ def run_sb3(steps: int, eval_every: int, episodes: int, seed: int) -> dict:
     def act(obs):
         return model.predict(venv.normalize_obs(obs), deterministic=True)[0]
 
+    def evaluate_due() -> None:
+        while marks and model.num_timesteps >= marks[0]:
+            t0 = time.perf_counter()
+            evals[marks.pop(0)] = float(evaluate_policy(act, episodes, 10_000).mean())
+            eval_seconds[0] += time.perf_counter() - t0
+
     class Evaluate(BaseCallback):
+        # Evaluated where ours is: after the update of the first rollout that reaches the mark
+        # (a rollout starts right after the previous update; the last one is checked after learn).
+        def _on_rollout_start(self) -> None:
+            evaluate_due()
+
         def _on_step(self) -> bool:
-            while marks and self.num_timesteps >= marks[0]:
-                t0 = time.perf_counter()
-                evals[marks.pop(0)] = float(evaluate_policy(act, episodes, 10_000).mean())
-                eval_seconds[0] += time.perf_counter() - t0
             return True
 
+    rollout = ZOO["n_envs"] * ZOO["n_steps"]
+    steps = -(-steps // rollout) * rollout  # whole rollouts, as for ours
     t0 = time.perf_counter()
     model.learn(total_timesteps=steps, callback=Evaluate(), progress_bar=False)
+    evaluate_due()
     train_seconds = time.perf_counter() - t0 - eval_seconds[0]
     return {"steps": int(model.num_timesteps), "seconds": train_seconds,
             "fps": model.num_timesteps / train_seconds, "eval": evals}
@@ -109,11 +119,16 @@ def main() -> None:
     ap.add_argument("--sync", action="store_true",
                     help="step our environments in this process (default: ParallelVectorEnv "
                          "workers, both cores; the results are identical, only the speed differs)")
+    ap.add_argument("--only", choices=("ours", "sb3"),
+                    help="run one side only (e.g. the long runs one after the other; the speed "
+                         "ratio is only meaningful when both ran in the same call)")
     ap.add_argument("--json", help="also write the figures to this file")
     args = ap.parse_args()
     torch.set_num_threads(1)  # the same for both: small networks, one thread is fastest
-    ours = run_ours(args.steps, args.eval_every, args.episodes, args.seed, not args.sync)
-    sb3 = run_sb3(args.steps, args.eval_every, args.episodes, args.seed)
+    none = {"steps": 0, "seconds": float("nan"), "fps": float("nan"), "eval": {}}
+    ours = (run_ours(args.steps, args.eval_every, args.episodes, args.seed, not args.sync)
+            if args.only in (None, "ours") else none)
+    sb3 = run_sb3(args.steps, args.eval_every, args.episodes, args.seed) if args.only in (None, "sb3") else none
     import stable_baselines3
 
     print(f"\n{datetime.date.today()}  {platform.machine()}, {os.cpu_count()} CPUs, torch "
