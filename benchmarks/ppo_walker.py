@@ -128,7 +128,8 @@ def main() -> None:
     none = {"steps": 0, "seconds": float("nan"), "fps": float("nan"), "eval": {}}
     ours = (run_ours(args.steps, args.eval_every, args.episodes, args.seed, not args.sync)
             if args.only in (None, "ours") else none)
-    sb3 = run_sb3(args.steps, args.eval_every, args.episodes, args.seed) if args.only in (None, "sb3") else none
+    sb3 = (run_sb3(args.steps, args.eval_every, args.episodes, args.seed)
+           if args.only in (None, "sb3") else none)
     import stable_baselines3
 
     print(f"\n{datetime.date.today()}  {platform.machine()}, {os.cpu_count()} CPUs, torch "
