@@ -10,7 +10,7 @@ BIN    := $(VENV)/bin
 TORCH  := torch==2.13.0
 PYTEST_NOTEBOOKS := --nbval-lax --nbval-current-env --nbval-cell-timeout=600 -p no:cacheprovider
 
-.PHONY: lab test test-notebooks-full install install-dev install-bench lint build bench bench-panda bench-ppo clean
+.PHONY: lab test test-notebooks-full install install-dev install-bench lint build bench bench-panda bench-ppo bench-marl clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -57,12 +57,18 @@ bench: install-bench  ## the quick ones (minutes); bench-panda and bench-ppo tak
 	$(BIN)/python benchmarks/gae.py
 	$(BIN)/python benchmarks/grade.py
 	$(BIN)/python benchmarks/speed_panda_env.py
+	$(BIN)/python benchmarks/distributed_td.py --steps 5000
 
 bench-panda: install-bench
 	$(BIN)/python benchmarks/panda_reach.py --seeds 0 1 2 --paper
 
 bench-ppo: install-bench  ## about an hour on two cores
 	$(BIN)/python benchmarks/ppo_walker.py
+
+bench-marl: install  ## lectures 05 and 06: about 25 minutes on two cores
+	$(BIN)/python benchmarks/marl.py
+	$(BIN)/python benchmarks/mappo.py
+	$(BIN)/python benchmarks/pursuit_evasion.py --episodes 350
 
 clean:
 	rm -rf $(VENV) build .pytest_cache .ruff_cache
