@@ -31,6 +31,7 @@ from course_lib.grading.core import (
 _DEFINITION_MODULES = ("course_lib.grading.ex01_tabular", "course_lib.grading.ex02_gae",
                        "course_lib.grading.ex03_ddpg",
                        "course_lib.grading.ex04_ppo",
+                       "course_lib.grading.ex05_marl",
                        "course_lib.grading.ex07_distributed_td")
 _REGISTRY: dict[str, Exercise] = {}
 
