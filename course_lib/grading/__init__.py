@@ -32,6 +32,7 @@ _DEFINITION_MODULES = ("course_lib.grading.ex01_tabular", "course_lib.grading.ex
                        "course_lib.grading.ex03_ddpg",
                        "course_lib.grading.ex04_ppo",
                        "course_lib.grading.ex05_marl",
+                       "course_lib.grading.ex06_pursuit",
                        "course_lib.grading.ex07_distributed_td")
 _REGISTRY: dict[str, Exercise] = {}
 

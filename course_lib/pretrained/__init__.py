@@ -33,3 +33,4 @@ _register()
 
 from course_lib.pretrained import ddpg_panda_reach as _ddpg_panda_reach  # noqa: E402,F401  (registers itself)
 from course_lib.pretrained import maddpg_position_control as _maddpg_position_control  # noqa: E402,F401  (registers itself)
+from course_lib.pretrained import maddpg_pursuit as _maddpg_pursuit  # noqa: E402,F401  (registers itself)

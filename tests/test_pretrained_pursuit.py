@@ -1,0 +1,61 @@
+"""The shipped MADDPG pursuers (lecture 06) still capture as recorded; the recipe's pieces."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from course_lib.envs.pursuit_evasion import PursuitEvasionEnv, run_episodes
+from course_lib.pretrained import RECIPES
+from course_lib.pretrained import maddpg_pursuit as mp
+
+
+def test_recipe_is_registered_and_the_default_config_is_table_1():
+    assert mp.NAME in RECIPES
+    cfg = mp.paper_config()
+    assert (cfg.gamma, cfg.tau, cfg.hidden, cfg.actor_lr, cfg.critic_lr, cfg.batch_size) == \
+        (0.99, 0.1, (256, 128), 1e-4, 1e-4, 256)
+    assert cfg.total_steps == 350 * 256 and cfg.buffer_size >= cfg.total_steps
+    assert mp.paper_config(10, actor_lr=1e-3).actor_lr == 1e-3
+
+
+def test_capture_curve_and_first_episode():
+    h = {"captured": np.r_[np.zeros(50), np.ones(50)]}
+    curve = mp.capture_curve(h, window=50)
+    assert curve[49] == 0 and curve[-1] == 1 and curve[74] == pytest.approx(25 / 50)
+    assert mp.first_episode_reaching(h, 0.9, 50) == 95  # episodes 51..95 are 45 of the last 50
+    assert mp.first_episode_reaching({"captured": np.zeros(80)}, 0.9, 50) is None
+
+
+def test_shipped_actors_reproduce_their_recorded_captures():
+    torch.set_num_threads(1)
+    rec = json.loads(mp.RECORD.read_text())
+    for key in ("command", "seed", "config", "training_minutes", "training_episodes",
+                "first_episode_capture_rate_90", "maddpg_capture_rate", "random_capture_rate"):
+        assert key in rec
+    agents = mp.load_actors()
+    n = 15
+    got = run_episodes(PursuitEvasionEnv(), mp.policy_of(agents), n, rec["eval_seed"])
+    np.testing.assert_array_equal(got["captured"], rec["maddpg_captured"][:n])
+    assert rec["maddpg_capture_rate"] >= rec["random_capture_rate"] + 0.3  # recorded: 0.45 vs 0.00
+
+
+def test_rlcourse_eval_maddpg_pursuit_prints_one_json_line():
+    out = subprocess.run([sys.executable, "-m", "course_lib.cli", "eval", mp.NAME, "--episodes", "3"],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.strip().splitlines()
+    assert len(lines) == 1
+    figures = json.loads(lines[0])
+    assert figures["episodes"] == 3 and 0 <= figures["maddpg_capture_rate"] <= 1
+
+
+def test_load_actors_errors(tmp_path):
+    with pytest.raises(FileNotFoundError, match="rlcourse train maddpg-pursuit"):
+        mp.load_actors(tmp_path / "missing.pt")
+    torch.save({"something": 1}, tmp_path / "bad.pt")
+    with pytest.raises(ValueError, match="not a checkpoint"):
+        mp.load_actors(tmp_path / "bad.pt")

@@ -1,0 +1,319 @@
+"""Lecture 06's pursuit–evasion env: PettingZoo API, eq. (18) kinematics, eqs. (19)-(20) reward, the
+paper's observation, capture, walls, the Voronoi evader, errors and rendering."""
+
+import warnings
+
+import numpy as np
+import pytest
+from pettingzoo.test import parallel_api_test
+
+from course_lib.envs.pursuit_evasion import (
+    PursuitEvasionEnv,
+    evader_direction,
+    pursuer_observations,
+    unicycle_step,
+)
+
+FAR_EVADER = np.array([90.0, 90.0, 0.0])
+
+
+def _hold(env, omega=0.0):
+    return {a: np.array([omega], dtype=np.float32) for a in env.agents}
+
+
+@pytest.mark.parametrize("kwargs", [{}, {"n_pursuers": 2, "velocity_obs": "speed-turn"},
+                                    {"n_pursuers": 6, "render_mode": "rgb_array", "render_size": 64}])
+def test_passes_pettingzoo_parallel_api_test(kwargs):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the API test passes an unknown reset option on purpose
+        parallel_api_test(PursuitEvasionEnv(**kwargs), num_cycles=300)
+
+
+@pytest.mark.parametrize("n", [1, 2, 4, 7])
+def test_observation_has_the_papers_size(n):
+    env = PursuitEvasionEnv(n_pursuers=n)
+    obs, infos = env.reset(seed=0)
+    assert env.possible_agents == [f"pursuer_{i}" for i in range(n)]
+    # the paper: 8 + (p + e - 2) values, 11 for 4 pursuers and 1 evader
+    assert all(o.shape == (8 + (n + 1 - 2),) and o.dtype == np.float32 for o in obs.values())
+    assert all(env.observation_space(a).contains(o) for a, o in obs.items())
+    assert env.action_space("pursuer_0").shape == (1,)
+    assert list(env.action_space("pursuer_0").low) == [-1] and list(env.action_space("pursuer_0").high) == [1]
+
+
+def test_observation_values_on_a_hand_made_configuration():
+    # pursuers on a 3-4-5 triangle: d(0,1) = 30, d(0,2) = 40, d(1,2) = 50
+    P = np.array([[10.0, 10.0, 0.0], [10.0, 40.0, np.pi / 2], [50.0, 10.0, np.pi]])
+    E = np.array([70.0, 80.0, np.pi / 4])
+    env = PursuitEvasionEnv(n_pursuers=3)
+    obs, _ = env.reset(options={"pursuers": P, "evader": E})
+    d_o = 100 * np.sqrt(2)
+    s2 = np.sqrt(2)
+    expected = {
+        "pursuer_0": [0.1, 0.1, 1, 0, 0.7, 0.8, s2, s2, 30 / d_o, 40 / d_o],
+        "pursuer_1": [0.1, 0.4, 0, 1, 0.7, 0.8, s2, s2, 30 / d_o, 50 / d_o],
+        "pursuer_2": [0.5, 0.1, -1, 0, 0.7, 0.8, s2, s2, 40 / d_o, 50 / d_o],
+    }
+    for a, row in expected.items():
+        np.testing.assert_allclose(obs[a], row, atol=1e-6)
+    raw = pursuer_observations(P, np.zeros(3), E, 0.0, 1.0, 2.0)
+    np.testing.assert_allclose(raw[1], [10, 40, 0, 1, 70, 80, s2, s2, 30, 50], atol=1e-9)
+
+
+def test_speed_turn_observation_reports_the_last_angular_velocities():
+    env = PursuitEvasionEnv(n_pursuers=2, velocity_obs="speed-turn")
+    env.reset(seed=1)
+    obs, *_ = env.step({"pursuer_0": np.array([0.5]), "pursuer_1": np.array([-1.0])})
+    assert obs["pursuer_0"][2:4].tolist() == pytest.approx([1.0, 0.5])
+    assert obs["pursuer_1"][2:4].tolist() == pytest.approx([1.0, -1.0])
+    assert obs["pursuer_0"][6] == pytest.approx(2.0)  # the evader's speed, in units of v_p
+    assert abs(obs["pursuer_0"][7]) <= 2.0 + 1e-6
+
+
+def test_unicycle_step_is_the_exact_solution_of_eq_18():
+    rng = np.random.default_rng(0)
+    x, y, phi = rng.uniform(0, 10, 5), rng.uniform(0, 10, 5), rng.uniform(0, 2 * np.pi, 5)
+    v, omega, h = rng.uniform(0.5, 2, 5), np.array([0.0, 0.3, -1.0, 2.0, 1e-12]), 0.7
+    # fine explicit Euler integration of eq. (18)
+    xs, ys, ps = x.copy(), y.copy(), phi.copy()
+    n = 20_000
+    for _ in range(n):
+        xs, ys, ps = xs + v * np.cos(ps) * h / n, ys + v * np.sin(ps) * h / n, ps + omega * h / n
+    x2, y2, p2 = unicycle_step(x, y, phi, v, omega, h)
+    np.testing.assert_allclose(x2, xs, atol=1e-3)
+    np.testing.assert_allclose(y2, ys, atol=1e-3)
+    np.testing.assert_allclose(np.cos(p2), np.cos(ps), atol=1e-9)
+    assert np.all((p2 >= 0) & (p2 < 2 * np.pi))
+
+
+def test_a_pursuer_with_constant_turn_drives_a_circle_of_radius_v_over_omega():
+    # 8 steps of dt = 2π/8 at ω = 1 rad/s: a full circle of radius v/ω = 1 m, back to the start
+    env = PursuitEvasionEnv(n_pursuers=1, dt=2 * np.pi / 8, evader_strategy="static")
+    start = np.array([[50.0, 50.0, 0.0]])
+    env.reset(options={"pursuers": start, "evader": FAR_EVADER})
+    xs = []
+    for _ in range(8):
+        env.step(_hold(env, 1.0))
+        xs.append(env.pursuers[0, :2].copy())
+    xs = np.array(xs)
+    np.testing.assert_allclose(xs[-1], [50, 50], atol=1e-9)
+    np.testing.assert_allclose(xs[3], [50, 52], atol=1e-9)  # half way: 2R to the left of the heading
+    np.testing.assert_allclose(np.linalg.norm(xs - [50, 51], axis=1), 1.0, atol=1e-9)
+    # straight ahead at ω = 0: v·dt per step
+    env.reset(options={"pursuers": np.array([[10.0, 10.0, np.pi / 2]]), "evader": FAR_EVADER})
+    env.step(_hold(env, 0.0))
+    np.testing.assert_allclose(env.pursuers[0], [10, 10 + 2 * np.pi / 8, np.pi / 2], atol=1e-12)
+
+
+def test_the_evader_is_twice_as_fast_and_turns_twice_as_fast():
+    env = PursuitEvasionEnv()
+    env.reset(seed=3)
+    for _ in range(60):
+        before = env.evader.copy()
+        env.step(_hold(env, 1.0))
+        if not env.agents:
+            break
+        chord = np.linalg.norm(env.evader[:2] - before[:2])
+        assert chord <= 2.0 + 1e-9  # v_e dt = 2 m is the arc length; a chord is no longer
+        assert abs(env.omega_e) <= 2.0 + 1e-12
+        inside = np.all((env.evader[:2] > 1e-6) & (env.evader[:2] < 100 - 1e-6))
+        if env.omega_e == 0.0 and inside:
+            assert chord == pytest.approx(2.0)
+    # in the open with one pursuer far behind, it runs straight at 2 m/s
+    env = PursuitEvasionEnv(n_pursuers=1)
+    env.reset(options={"pursuers": np.array([[20.0, 50.0, 0.0]]), "evader": np.array([40.0, 50.0, 0.0])})
+    env.step(_hold(env, 0.0))
+    np.testing.assert_allclose(env.evader, [42.0, 50.0, 0.0], atol=1e-9)
+
+
+def test_everybody_stays_in_the_non_toroidal_arena():
+    env = PursuitEvasionEnv()
+    rng = np.random.default_rng(0)
+    env.max_cycles = 120
+    for ep in range(3):
+        env.reset(seed=ep)
+        while env.agents:
+            env.step({a: rng.uniform(-1, 1, 1) for a in env.agents})
+            xy = np.vstack([env.pursuers[:, :2], env.evader[:2]])
+            assert np.all((xy >= 0) & (xy <= 100))
+    # heading straight into a wall: the pursuer stops at it (no wrap-around as on a torus)
+    env = PursuitEvasionEnv(n_pursuers=1, evader_strategy="static")
+    env.reset(options={"pursuers": np.array([[99.5, 50.0, 0.0]]), "evader": np.array([10.0, 10.0, 0.0])})
+    env.step(_hold(env))
+    assert env.pursuers[0, :2].tolist() == [100.0, 50.0]
+
+
+def test_capture_within_re_plus_rp_terminates_everybody():
+    env = PursuitEvasionEnv(n_pursuers=2, evader_strategy="static")
+    P = np.array([[47.5, 50.0, 0.0], [10.0, 10.0, 0.0]])
+    obs, infos = env.reset(options={"pursuers": P, "evader": np.array([50.0, 50.0, 0.0])})
+    assert not infos["pursuer_0"]["captured"]
+    obs, rew, term, trunc, infos = env.step(_hold(env))  # 2.5 m - 1 m = 1.5 m < r_e + r_p = 2 m
+    assert term == {"pursuer_0": True, "pursuer_1": True}
+    assert trunc == {"pursuer_0": False, "pursuer_1": False}
+    assert infos["pursuer_0"]["captured"] and infos["pursuer_1"]["captured"]
+    assert env.agents == []
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step({})
+    # bigger radii capture earlier: r_p + r_e = 5 m, from 6.5 m after one 1 m step
+    env = PursuitEvasionEnv(n_pursuers=1, evader_strategy="static", pursuer_radius=2, evader_radius=3)
+    env.reset(options={"pursuers": np.array([[43.5, 50.0, 0.0]]), "evader": np.array([50.0, 50.0, 0.0])})
+    *_, infos = env.step(_hold(env))
+    assert not infos["pursuer_0"]["captured"]
+    *_, term, _, infos = env.step(_hold(env))
+    assert infos["pursuer_0"]["captured"] and term["pursuer_0"]
+
+
+def test_capture_in_the_middle_of_a_step_counts():
+    # a 5 m step straight through a static evader 2.4 m ahead ends 2.6 m behind it: only the
+    # checks between substeps see the capture
+    def end_of_first_step(substeps):
+        env = PursuitEvasionEnv(n_pursuers=1, dt=5.0, substeps=substeps, evader_strategy="static")
+        env.reset(options={"pursuers": np.array([[47.6, 50.0, 0.0]]), "evader": np.array([50.0, 50.0, 0.0])})
+        _, _, term, _, infos = env.step(_hold(env))
+        return term["pursuer_0"], infos["pursuer_0"]["d_min"]
+
+    assert end_of_first_step(1) == (False, pytest.approx(2.6))
+    captured, d_min = end_of_first_step(4)
+    assert captured and d_min == pytest.approx(2.4 - 1.25)
+
+
+def test_reward_is_eq_19_for_every_pursuer():
+    env = PursuitEvasionEnv()
+    env.reset(seed=5)
+    rng = np.random.default_rng(1)
+    for _ in range(30):
+        _, rew, *_ = env.step({a: rng.uniform(-1, 1, 1) for a in env.agents})
+        d_min = np.min(np.hypot(*(env.pursuers[:, :2] - env.evader[:2]).T))
+        expected = -min(d_min, 100 * np.sqrt(2)) / (100 * np.sqrt(2))
+        assert len(rew) == 4 and all(r == pytest.approx(expected) for r in rew.values())
+        assert -1.0 <= expected <= 0.0
+        if not env.agents:
+            break
+
+
+def test_truncation_after_max_cycles():
+    env = PursuitEvasionEnv(n_pursuers=2, max_cycles=5, evader_strategy="static")
+    env.reset(options={"pursuers": np.array([[10.0, 10.0, 0], [20.0, 10.0, 0]]), "evader": FAR_EVADER})
+    for t in range(5):
+        _, _, term, trunc, infos = env.step(_hold(env, 1.0))
+        assert not any(term.values())
+        assert all(trunc.values()) == (t == 4)
+    assert infos["pursuer_0"]["step"] == 5 and not infos["pursuer_0"]["captured"]
+    assert env.agents == []
+
+
+def test_same_seed_same_episode_and_start_distribution():
+    def episode(seed):
+        env = PursuitEvasionEnv(max_cycles=60)
+        env.reset(seed=seed)
+        rng = np.random.default_rng(0)
+        states = []
+        while env.agents:
+            env.step({a: rng.uniform(-1, 1, 1) for a in env.agents})
+            states.append(env.state())
+        return np.array(states)
+
+    np.testing.assert_array_equal(episode(7), episode(7))
+    assert not np.array_equal(episode(7)[:5], episode(8)[:5])
+    env = PursuitEvasionEnv()
+    starts = []
+    for s in range(200):
+        env.reset(seed=s)
+        assert np.min(np.linalg.norm(env.pursuers[:, :2] - env.evader[:2], axis=1)) >= 10
+        starts.append(env.pursuers[:, :2])
+    starts = np.concatenate(starts)
+    assert starts.min() >= 5 and starts.max() <= 95
+    assert abs(starts.mean() - 50) < 5 * 90 / np.sqrt(12) / np.sqrt(starts.size)
+
+
+def test_evader_direction_on_known_configurations():
+    # one pursuer to the left, both at mid-height: the shared edge is x = 50, midpoint (50, 50)
+    np.testing.assert_allclose(evader_direction([[40, 50]], [60, 50]), [1, 0], atol=1e-12)
+    # evader above the middle: the edge x = 70 runs the full height, its midpoint (70, 50) lies
+    # below the evader, so it runs away *and* down, toward the longer part of the edge
+    np.testing.assert_allclose(evader_direction([[60, 60]], [80, 60]), [1 / np.sqrt(2), -1 / np.sqrt(2)],
+                               atol=1e-12)
+    # only the closest pursuer's edge counts
+    d = evader_direction([[60, 60], [80, 95]], [80, 60])
+    np.testing.assert_allclose(d, evader_direction([[60, 60], [80, 95]], [80, 60]))
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        P, e = rng.uniform(0, 100, (4, 2)), rng.uniform(0, 100, 2)
+        u = evader_direction(P, e)
+        c = P[np.argmin(np.linalg.norm(P - e, axis=1))]
+        assert np.linalg.norm(u) == pytest.approx(1.0)
+        assert u @ (e - c) > 0  # always away from the closest pursuer (the edge is its bisector)
+
+
+def test_voronoi_evader_escapes_a_single_slow_pursuer_in_the_open():
+    # pure pursuit by one pursuer half as fast: the gap only grows until the walls interfere
+    env = PursuitEvasionEnv(n_pursuers=1)
+    env.reset(options={"pursuers": np.array([[30.0, 50.0, 0.0]]), "evader": np.array([45.0, 50.0, 0.0])})
+    d = [env._d_min()]
+    for _ in range(10):
+        dx, dy = env.evader[:2] - env.pursuers[0, :2]
+        turn = np.angle(np.exp(1j * (np.arctan2(dy, dx) - env.pursuers[0, 2])))
+        _, _, _, _, infos = env.step({"pursuer_0": np.array([np.clip(turn, -1, 1)])})
+        d.append(infos["pursuer_0"]["d_min"])
+    assert np.all(np.diff(d) > 0.9)  # it gains about v_e - v_p = 1 m per step
+
+
+def test_infos_report_the_evaders_cell_area():
+    env = PursuitEvasionEnv(n_pursuers=1)
+    _, infos = env.reset(options={"pursuers": np.array([[30.0, 50.0, 0.0]]),
+                                  "evader": np.array([70.0, 50.0, 0.0])})
+    assert infos["pursuer_0"]["evader_cell_area"] == pytest.approx(5000.0)
+    assert infos["pursuer_0"]["d_min"] == pytest.approx(40.0)
+    assert infos["pursuer_0"]["step"] == 0
+
+
+@pytest.mark.parametrize("kwargs, fragment", [
+    ({"n_pursuers": 0}, "n_pursuers"), ({"n_pursuers": 2.5}, "n_pursuers"),
+    ({"velocity_obs": "polar"}, "velocity_obs"), ({"evader_strategy": "smart"}, "evader_strategy"),
+    ({"arena_size": -1}, "arena_size"), ({"dt": float("nan")}, "dt"), ({"max_cycles": 0}, "max_cycles"),
+    ({"render_mode": "human"}, "render_mode"), ({"pursuer_radius": 30}, "too large"),
+    ({"speed_ratio": True}, "speed_ratio"),
+])
+def test_bad_options_are_named(kwargs, fragment):
+    with pytest.raises(ValueError, match=fragment):
+        PursuitEvasionEnv(**kwargs)
+
+
+def test_bad_actions_and_reset_options_get_clear_errors():
+    env = PursuitEvasionEnv(n_pursuers=2)
+    env.reset(seed=0)
+    ok = np.array([0.1])
+    with pytest.raises(ValueError, match="missing \\['pursuer_1'\\]"):
+        env.step({"pursuer_0": ok})
+    with pytest.raises(ValueError, match="unknown \\['evader'\\]"):
+        env.step({"pursuer_0": ok, "pursuer_1": ok, "evader": ok})
+    with pytest.raises(ValueError, match="shape \\(1,\\)"):
+        env.step({"pursuer_0": np.array([0.1, 0.2]), "pursuer_1": ok})
+    with pytest.raises(ValueError, match="NaN"):
+        env.step({"pursuer_0": np.array([np.nan]), "pursuer_1": ok})
+    with pytest.raises(ValueError, match="number"):
+        env.step({"pursuer_0": "left", "pursuer_1": ok})
+    with pytest.raises(ValueError, match="dict"):
+        env.step([ok, ok])
+    # out-of-range angular velocities are clipped to [-1, 1], as in the paper's simulator
+    env.reset(options={"pursuers": np.array([[50.0, 50, 0], [10, 10, 0]]), "evader": FAR_EVADER})
+    env.step({"pursuer_0": np.array([5.0]), "pursuer_1": ok})
+    assert env.pursuers[0, 2] == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="shape \\(2, 3\\)"):
+        env.reset(options={"pursuers": np.zeros((3, 3))})
+    with pytest.raises(ValueError, match="outside the arena"):
+        env.reset(options={"evader": [150.0, 10.0, 0.0]})
+    with pytest.warns(UserWarning, match="unknown option"):
+        env.reset(options={"evader_speed": 3})
+
+
+def test_render_returns_rgb_frames():
+    env = PursuitEvasionEnv(render_mode="rgb_array", render_size=96)
+    env.reset(seed=0)
+    a = env.render()
+    env.step(_hold(env, 1.0))
+    b = env.render()
+    assert a.shape == (96, 96, 3) and a.dtype == np.uint8
+    assert a.std() > 10 and not np.array_equal(a, b)
+    assert PursuitEvasionEnv().render() is None
