@@ -4,12 +4,11 @@ inputs and results are plain data that can cross the grader's sandbox boundary."
 import copy
 
 import numpy as np
-import pytest
 import torch
 
 from course_lib.algos import ddpg, replay
-from course_lib.grading import ExerciseCheckFailed, check, exercises, get_exercise, plain
-from course_lib.grading.core import NOT_ATTEMPTED, case_seed, run_exercise
+from course_lib.grading import exercises
+from tests.grading_contract import contract_tests, says
 
 REFERENCE = {"3-1": ddpg.td_target, "3-2": ddpg.critic_loss, "3-3": ddpg.actor_loss,
              "3-4": ddpg.soft_update, "3-5": replay.her_relabel}
@@ -19,36 +18,8 @@ def test_exercise_3_has_five_parts():
     assert {i for i in exercises() if i.startswith("3-")} == set(REFERENCE)
 
 
-@pytest.mark.parametrize("ex_id", sorted(REFERENCE))
-@pytest.mark.parametrize("salt", ["public", "grader-a", "grader-b"])
-def test_reference_passes(ex_id, salt):
-    report = run_exercise(get_exercise(ex_id), REFERENCE[ex_id], salt=salt)
-    assert report.passed, report.text()
-
-
-@pytest.mark.parametrize("ex_id", sorted(REFERENCE))
-def test_placeholder_is_not_attempted(ex_id):
-    def todo(*args):
-        raise NotImplementedError(f"Exercise {ex_id}: ...")
-
-    assert check(ex_id, todo, quiet=True).status == NOT_ATTEMPTED
-
-
-@pytest.mark.parametrize("ex_id", sorted(REFERENCE))
-def test_inputs_and_results_are_plain_data(ex_id):
-    ex = get_exercise(ex_id)
-    for case in ex.cases:
-        inputs = case.inputs(np.random.default_rng(case_seed(ex_id, case.name)))
-        inputs2 = plain.loads(*plain.dumps(inputs))
-        got = plain.loads(*plain.dumps(case.run(REFERENCE[ex_id], inputs2)))
-        assert case.judge(inputs2, got) is None
-
-
-def _says(ex_id, fn, fragment):
-    with pytest.raises(ExerciseCheckFailed):
-        check(ex_id, fn, quiet=True)
-    text = run_exercise(get_exercise(ex_id), fn).text()
-    assert fragment in text, text
+(test_reference_passes, test_placeholder_is_not_attempted,
+ test_inputs_and_results_are_plain_data) = contract_tests(REFERENCE)
 
 
 def test_td_target_mistakes():
@@ -60,20 +31,20 @@ def test_td_target_mistakes():
         with torch.no_grad():
             return r + (1 - d) * Q(s2, mu(s2))
 
-    _says("3-1", bootstraps_always, "bootstraps at terminal transitions")
-    _says("3-1", no_gamma, "forgets the discount")
-    _says("3-1", lambda r, s2, d, g, mu, Q: r + g * (1 - d) * Q(s2, mu(s2)), "carries a gradient")
-    _says("3-1", lambda *a: ddpg.td_target(*a)[:, None], "shape")
-    _says("3-1", lambda *a: ddpg.td_target(*a).numpy(), "torch tensor")
+    says("3-1", bootstraps_always, "bootstraps at terminal transitions")
+    says("3-1", no_gamma, "forgets the discount")
+    says("3-1", lambda r, s2, d, g, mu, Q: r + g * (1 - d) * Q(s2, mu(s2)), "carries a gradient")
+    says("3-1", lambda *a: ddpg.td_target(*a)[:, None], "shape")
+    says("3-1", lambda *a: ddpg.td_target(*a).numpy(), "torch tensor")
 
 
 def test_loss_mistakes():
-    _says("3-2", lambda Q, s, a, y: ((y - Q(s, a)) ** 2).sum(), "sums over the batch")
-    _says("3-2", lambda Q, s, a, y: (y - Q(s, a)).mean(), "forgets the square")
-    _says("3-2", lambda Q, s, a, y: ((y - Q(s, a)) ** 2).mean().detach(), "no gradient reaches")
-    _says("3-2", lambda Q, s, a, y: (y - Q(s, a)) ** 2, "must be a scalar")
-    _says("3-3", lambda mu, Q, s: Q(s, mu(s)).mean(), "loss is minus Q")
-    _says("3-3", lambda mu, Q, s: -Q(s, mu(s).detach()).mean(), "no gradient reaches")
+    says("3-2", lambda Q, s, a, y: ((y - Q(s, a)) ** 2).sum(), "sums over the batch")
+    says("3-2", lambda Q, s, a, y: (y - Q(s, a)).mean(), "forgets the square")
+    says("3-2", lambda Q, s, a, y: ((y - Q(s, a)) ** 2).mean().detach(), "no gradient reaches")
+    says("3-2", lambda Q, s, a, y: (y - Q(s, a)) ** 2, "must be a scalar")
+    says("3-3", lambda mu, Q, s: Q(s, mu(s)).mean(), "loss is minus Q")
+    says("3-3", lambda mu, Q, s: -Q(s, mu(s).detach()).mean(), "no gradient reaches")
 
 
 def test_soft_update_mistakes():
@@ -90,10 +61,10 @@ def test_soft_update_mistakes():
     def moves_the_source(target, source, tau):
         ddpg.soft_update(source, target, tau)
 
-    _says("3-4", swapped, "τ and 1 − τ are swapped")
-    _says("3-4", returns_a_copy, "returned a new network")
-    _says("3-4", moves_the_source, "the source network changed")
-    _says("3-4", lambda target, source, tau: target.load_state_dict(source.state_dict()), "hard update")
+    says("3-4", swapped, "τ and 1 − τ are swapped")
+    says("3-4", returns_a_copy, "returned a new network")
+    says("3-4", moves_the_source, "the source network changed")
+    says("3-4", lambda target, source, tau: target.load_state_dict(source.state_dict()), "hard update")
 
 
 def _relabel(pick_future, reward_from=1, relabel_all=False):
@@ -106,17 +77,17 @@ def _relabel(pick_future, reward_from=1, relabel_all=False):
 
 
 def test_her_relabel_mistakes():
-    _says("3-5", _relabel(lambda t, T, rng: rng.integers(t, T)), "*before* the action")
-    _says("3-5", _relabel(lambda t, T, rng: np.full_like(t, T)), "'final' strategy")
-    _says("3-5", _relabel(lambda t, T, rng: np.minimum(rng.integers(t + 1, T + 1), T - 1) * (t < T - 1)
+    says("3-5", _relabel(lambda t, T, rng: rng.integers(t, T)), "*before* the action")
+    says("3-5", _relabel(lambda t, T, rng: np.full_like(t, T)), "'final' strategy")
+    says("3-5", _relabel(lambda t, T, rng: np.minimum(rng.integers(t + 1, T + 1), T - 1) * (t < T - 1)
                           + T * (t == T - 1)), "off-by-one")
-    _says("3-5", _relabel(lambda t, T, rng: rng.integers(t + 1, T + 1), reward_from=0), "used ag_t")
-    _says("3-5", _relabel(lambda t, T, rng: rng.integers(t + 1, T + 1), relabel_all=True),
+    says("3-5", _relabel(lambda t, T, rng: rng.integers(t + 1, T + 1), reward_from=0), "used ag_t")
+    says("3-5", _relabel(lambda t, T, rng: rng.integers(t + 1, T + 1), relabel_all=True),
           "with probability future_p")
 
     def original_goal_reward(ag, g, t, future_p, rng, compute_reward):
         goal, _ = replay.her_relabel(ag, g, t, future_p, rng, compute_reward)
         return goal, compute_reward(ag[np.arange(len(t)), t + 1], g, None)
 
-    _says("3-5", original_goal_reward, "reward for the original goal")
-    _says("3-5", lambda *a: replay.her_relabel(*a)[0], "tuple (goal, reward)")
+    says("3-5", original_goal_reward, "reward for the original goal")
+    says("3-5", lambda *a: replay.her_relabel(*a)[0], "tuple (goal, reward)")

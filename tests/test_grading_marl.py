@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from course_lib.envs import position_control as pc
-from course_lib.grading import ExerciseCheckFailed, check, exercises, get_exercise, plain
-from course_lib.grading.core import NOT_ATTEMPTED, case_seed, run_exercise
+from course_lib.grading import check, exercises
+from tests.grading_contract import contract_tests, says
 
 REFERENCE = {"5-2a": pc.collision_penalty, "5-2b": pc.full_observation}
 
@@ -15,36 +15,8 @@ def test_exercise_5_2_has_two_parts():
     assert {i for i in exercises() if i.startswith("5-2")} == set(REFERENCE)
 
 
-@pytest.mark.parametrize("ex_id", sorted(REFERENCE))
-@pytest.mark.parametrize("salt", ["public", "grader-a", "grader-b"])
-def test_reference_passes(ex_id, salt):
-    report = run_exercise(get_exercise(ex_id), REFERENCE[ex_id], salt=salt)
-    assert report.passed, report.text()
-
-
-@pytest.mark.parametrize("ex_id", sorted(REFERENCE))
-def test_placeholder_is_not_attempted(ex_id):
-    def todo(*args):
-        raise NotImplementedError(f"Exercise {ex_id}: ...")
-
-    assert check(ex_id, todo, quiet=True).status == NOT_ATTEMPTED
-
-
-@pytest.mark.parametrize("ex_id", sorted(REFERENCE))
-def test_inputs_and_results_are_plain_data(ex_id):
-    ex = get_exercise(ex_id)
-    for case in ex.cases:
-        inputs = case.inputs(np.random.default_rng(case_seed(ex_id, case.name)))
-        inputs2 = plain.loads(*plain.dumps(inputs))
-        got = plain.loads(*plain.dumps(case.run(REFERENCE[ex_id], inputs2)))
-        assert case.judge(inputs2, got) is None
-
-
-def _says(ex_id, fn, fragment):
-    with pytest.raises(ExerciseCheckFailed):
-        check(ex_id, fn, quiet=True)
-    text = run_exercise(get_exercise(ex_id), fn).text()
-    assert fragment in text, text
+(test_reference_passes, test_placeholder_is_not_attempted,
+ test_inputs_and_results_are_plain_data) = contract_tests(REFERENCE)
 
 
 @pytest.mark.parametrize("fn, fragment", [
@@ -58,7 +30,7 @@ def _says(ex_id, fn, fragment):
     (lambda d, r, c: [c, c], "expected one number"),
 ])
 def test_penalty_mistakes(fn, fragment):
-    _says("5-2a", fn, fragment)
+    says("5-2a", fn, fragment)
 
 
 def test_penalty_with_le_boundary_is_accepted():
@@ -76,7 +48,7 @@ def test_penalty_with_le_boundary_is_accepted():
     (lambda P, i: "p", "expected an array"),
 ])
 def test_observation_mistakes(fn, fragment):
-    _says("5-2b", fn, fragment)
+    says("5-2b", fn, fragment)
 
 
 def test_a_list_answer_is_fine():

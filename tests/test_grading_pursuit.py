@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 from course_lib.envs import pursuit_evasion as pe
-from course_lib.grading import ExerciseCheckFailed, check, exercises, get_exercise, plain
-from course_lib.grading.core import NOT_ATTEMPTED, case_seed, run_exercise
+from course_lib.grading import exercises
 from course_lib.grading.ex06_pursuit import _variant_step
+from tests.grading_contract import contract_tests, says
 
 
 def _obs_reference(P, E, v_p, v_e):
@@ -21,36 +21,8 @@ def test_exercise_6_has_two_parts():
     assert {i for i in exercises() if i.startswith("6-")} == set(REFERENCE)
 
 
-@pytest.mark.parametrize("ex_id", sorted(REFERENCE))
-@pytest.mark.parametrize("salt", ["public", "grader-a", "grader-b"])
-def test_reference_passes(ex_id, salt):
-    report = run_exercise(get_exercise(ex_id), REFERENCE[ex_id], salt=salt)
-    assert report.passed, report.text()
-
-
-@pytest.mark.parametrize("ex_id", sorted(REFERENCE))
-def test_placeholder_is_not_attempted(ex_id):
-    def todo(*args):
-        raise NotImplementedError(f"Exercise {ex_id}: ...")
-
-    assert check(ex_id, todo, quiet=True).status == NOT_ATTEMPTED
-
-
-@pytest.mark.parametrize("ex_id", sorted(REFERENCE))
-def test_inputs_and_results_are_plain_data(ex_id):
-    ex = get_exercise(ex_id)
-    for case in ex.cases:
-        inputs = case.inputs(np.random.default_rng(case_seed(ex_id, case.name)))
-        inputs2 = plain.loads(*plain.dumps(inputs))
-        got = plain.loads(*plain.dumps(case.run(REFERENCE[ex_id], inputs2)))
-        assert case.judge(inputs2, got) is None
-
-
-def _says(ex_id, fn, fragment):
-    with pytest.raises(ExerciseCheckFailed):
-        check(ex_id, fn, quiet=True)
-    text = run_exercise(get_exercise(ex_id), fn).text()
-    assert fragment in text, text
+(test_reference_passes, test_placeholder_is_not_attempted,
+ test_inputs_and_results_are_plain_data) = contract_tests(REFERENCE)
 
 
 def test_the_reference_step_is_the_envs_evader():
@@ -74,12 +46,12 @@ def test_evader_step_mistakes_are_named(mistake, fragment):
     def student(P, E, v_e, omega_max, dt, size):
         return _variant_step(P, E, v_e, omega_max, dt, size, mistake)
 
-    _says("6-1", student, fragment)
+    says("6-1", student, fragment)
 
 
 def test_evader_step_bad_return_types():
-    _says("6-1", lambda *a: np.zeros(3), "must return a pair")
-    _says("6-1", lambda P, E, *a: (E[:2], 0.0), "expected (3,)")
+    says("6-1", lambda *a: np.zeros(3), "must return a pair")
+    says("6-1", lambda P, E, *a: (E[:2], 0.0), "expected (3,)")
 
 
 def test_observation_mistakes_are_named():
@@ -104,8 +76,8 @@ def test_observation_mistakes_are_named():
         ref[1, 9] += 0.5
         return ref
 
-    _says("6-2", with_self, "distance 0 of each pursuer to itself")
-    _says("6-2", swapped, "swaps cos and sin")
-    _says("6-2", slow_evader, "the pursuers' speed v_p")
-    _says("6-2", only_first, "expected all N")
-    _says("6-2", off_by_a_bit, "pursuer 1, entry 9 (d^(i,j) entry 1)")
+    says("6-2", with_self, "distance 0 of each pursuer to itself")
+    says("6-2", swapped, "swaps cos and sin")
+    says("6-2", slow_evader, "the pursuers' speed v_p")
+    says("6-2", only_first, "expected all N")
+    says("6-2", off_by_a_bit, "pursuer 1, entry 9 (d^(i,j) entry 1)")
