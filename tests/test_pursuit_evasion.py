@@ -317,3 +317,20 @@ def test_render_returns_rgb_frames():
     assert a.shape == (96, 96, 3) and a.dtype == np.uint8
     assert a.std() > 10 and not np.array_equal(a, b)
     assert PursuitEvasionEnv().render() is None
+
+
+def test_run_episodes_reports_the_closest_approach():
+    """Captured episodes came within r_e + r_p; the others never did (capture is checked
+    even between steps), and nobody's closest approach is farther than the start."""
+    from course_lib.envs.pursuit_evasion import pure_pursuit_policy, run_episodes
+
+    env = PursuitEvasionEnv(max_cycles=60)
+    starts = []
+    for j in range(6):
+        env.reset(seed=300 + j)
+        starts.append(np.min(np.linalg.norm(env.pursuers[:, :2] - env.evader[:2], axis=1)))
+    r = run_episodes(env, pure_pursuit_policy, 6, seed=300)
+    caught = r["captured"] > 0
+    assert r["closest"].shape == (6,) and caught.any() and (~caught).any()
+    assert np.all(r["closest"][caught] < 2.0) and np.all(r["closest"][~caught] >= 2.0)
+    assert np.all(r["closest"] <= np.array(starts) + 1e-9)

@@ -585,17 +585,22 @@ def pure_pursuit_policy(env: PursuitEvasionEnv, obs: dict, rng: np.random.Genera
 def run_episodes(env: PursuitEvasionEnv, policy, episodes: int = 100, seed: int = 10_000) -> dict:
     """Play ``episodes`` episodes (episode j with seed ``seed + j``) with ``policy(env, obs, rng)``.
 
-    Returns per-episode arrays ``captured`` (0/1) and ``steps``, and ``capture_rate``.
+    Returns per-episode arrays ``captured`` (0/1), ``steps`` and ``closest`` (the smallest
+    pursuer–evader distance d_min reached in the episode, which shows progress long before
+    captures do), and ``capture_rate``.
     """
     if isinstance(episodes, bool) or not isinstance(episodes, numbers.Integral) or episodes < 1:
         raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
     rng = np.random.default_rng(seed)
-    captured, steps = [], []
+    captured, steps, closest = [], [], []
     for j in range(episodes):
         obs, _ = env.reset(seed=seed + j)
+        nearest = env._d_min()
         while env.agents:
             obs, *_ = env.step(policy(env, obs, rng))
+            nearest = min(nearest, env._d_min())
         captured.append(float(env.captured))
         steps.append(env.t)
-    return {"captured": np.array(captured), "steps": np.array(steps),
+        closest.append(nearest)
+    return {"captured": np.array(captured), "steps": np.array(steps), "closest": np.array(closest),
             "capture_rate": float(np.mean(captured))}
