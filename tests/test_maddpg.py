@@ -127,6 +127,38 @@ def test_agent_mlps_match_separate_networks():
         np.testing.assert_allclose(out[i], np_mlp(net, i, x[i].double().numpy()), atol=1e-5)
 
 
+def test_shared_actor_is_one_network_applied_to_every_agent():
+    net = M.AgentMLPs(N, [OBS, 8, ACT], out_act=torch.tanh, shared=True)
+    assert [tuple(W.shape) for W in net.weights] == [(1, OBS, 8), (1, 8, ACT)]
+    x = torch.randn(N, 5, OBS)
+    out = net(x).detach().numpy()
+    for i in range(N):  # agent i's output is the one MLP (index 0) on agent i's input
+        np.testing.assert_allclose(out[i], np_mlp(net, 0, x[i].double().numpy(), tanh_out=True), atol=1e-5)
+
+
+def test_shared_actor_gradient_is_the_sum_of_every_agents_eq17_gradient():
+    """With one actor for all, ∇_θ of the summed loss is Σ_i ∇_θ(-Q_i(s, .., μ_θ(s_i), ..)): every
+    agent's experience trains the one network (checked against a loop over agents)."""
+    rng = np.random.default_rng(5)
+    agents, batch = make_agents(True, shared_actor=True), random_batch(rng)
+    t = {k: torch.as_tensor(v) for k, v in batch.items()}
+    M.actor_losses(agents.actors, agents.critics, t, True).backward()
+    g_all = agents.actors.weights[0].grad.clone()
+    total = torch.zeros_like(g_all)
+    for i in range(N):
+        agents.actors.zero_grad()
+        mu = agents.actors(t["obs"].transpose(0, 1))[i]
+        a = t["action"].clone()
+        a[:, i] = mu
+        x = torch.cat([t["obs"].reshape(16, -1), a.reshape(16, -1)], dim=1)
+        (-agents.critics(x.unsqueeze(0).expand(N, -1, -1))[i].squeeze(-1).mean()).backward()
+        total += agents.actors.weights[0].grad
+    torch.testing.assert_close(g_all, total)
+    same = np.tile(rng.uniform(-1, 1, (1, OBS)).astype(np.float32), (N, 1))
+    acts = agents.act(same)
+    assert np.all(acts == acts[0])  # identical observations, identical actions
+
+
 def tiny_config(**kw):
     base = dict(total_steps=4000, n_envs=4, hidden=(32, 32), batch_size=64, learning_starts=500,
                 gamma=0.9, updates_per_step=2)
@@ -184,8 +216,9 @@ def test_independent_ddpg_critic_sees_only_own_obs_and_action():
     assert agents.critics.sizes[0] == 4 and np.isfinite(hist["critic_loss"][-1])
 
 
-def test_save_load_round_trip(tmp_path):
-    cfg = tiny_config(total_steps=600, learning_starts=200)
+@pytest.mark.parametrize("shared_actor", [False, True])
+def test_save_load_round_trip(tmp_path, shared_actor):
+    cfg = tiny_config(total_steps=600, learning_starts=200, shared_actor=shared_actor)
     agents, _ = M.train(BatchedPositionControl(4, observation="full", max_steps=15), cfg, seed=1)
     agents.save(tmp_path / "m.pt")
     back = M.MADDPG.load(tmp_path / "m.pt")
@@ -287,6 +320,8 @@ def test_bad_envs_and_configs():
         M.MADDPGConfig(tau=0.0)
     with pytest.raises(TypeError, match="centralized"):
         M.MADDPGConfig(centralized="yes")
+    with pytest.raises(TypeError, match="shared_actor"):
+        M.MADDPGConfig(shared_actor=1)
     with pytest.raises(ValueError, match="seed"):
         M.train(BatchedPositionControl(2), tiny_config(), seed=-1)
 

@@ -89,6 +89,7 @@ class MADDPGConfig:
     total_steps: int = 40_000       # environment transitions to collect (summed over copies)
     n_envs: int = 8                 # copies made when ``env`` is a callable (a batched env brings its own)
     centralized: bool = True        # True: MADDPG's Q_i(s, a_1..a_N); False: independent DDPG's Q_i(s_i, a_i)
+    shared_actor: bool = False      # True: one actor μ_θ for all agents (a homogeneous swarm)
     gamma: float = 0.95             # discount γ, eq. (12)
     tau: float = 0.01               # soft-update rate τ, eqs. (8) and (15)
     batch_size: int = 256           # |B| of eqs. (17)–(18)
@@ -113,8 +114,9 @@ class MADDPGConfig:
                 or self.learning_starts < 0:
             raise ValueError("MADDPGConfig.learning_starts must be an integer >= 0, "
                              f"got {self.learning_starts!r}")
-        if not isinstance(self.centralized, bool):
-            raise TypeError(f"MADDPGConfig.centralized must be True or False, got {self.centralized!r}")
+        for name in ("centralized", "shared_actor"):
+            if not isinstance(getattr(self, name), bool):
+                raise TypeError(f"MADDPGConfig.{name} must be True or False, got {getattr(self, name)!r}")
         if not 0 <= self.gamma < 1:
             raise ValueError(f"MADDPGConfig.gamma must lie in [0, 1), got {self.gamma!r}")
         if not 0 < self.tau <= 1:
@@ -138,25 +140,32 @@ class AgentMLPs(nn.Module):
 
     Layer ``l`` of agent ``i`` computes ``x W[l][i] + b[l][i]``; the weights are
     initialised per agent like ``torch.nn.Linear`` (uniform in ``±1/√in``).
+    ``shared=True`` keeps *one* MLP and applies it to every agent's input (parameter
+    sharing: ``W[l]`` has shape ``(1, in, out)``).
     """
 
-    def __init__(self, n_agents: int, sizes: list[int], out_act: Callable | None = None):
+    def __init__(self, n_agents: int, sizes: list[int], out_act: Callable | None = None,
+                 shared: bool = False):
         super().__init__()
-        self.n_agents, self.sizes, self.out_act = n_agents, list(sizes), out_act
+        self.n_agents, self.sizes, self.out_act, self.shared = n_agents, list(sizes), out_act, shared
         self.weights, self.biases = nn.ParameterList(), nn.ParameterList()
+        n_nets = 1 if shared else n_agents
         for fan_in, fan_out in zip(sizes[:-1], sizes[1:]):
             bound = 1.0 / math.sqrt(fan_in)
-            self.weights.append(nn.Parameter(torch.empty(n_agents, fan_in, fan_out).uniform_(-bound, bound)))
-            self.biases.append(nn.Parameter(torch.empty(n_agents, 1, fan_out).uniform_(-bound, bound)))
+            self.weights.append(nn.Parameter(torch.empty(n_nets, fan_in, fan_out).uniform_(-bound, bound)))
+            self.biases.append(nn.Parameter(torch.empty(n_nets, 1, fan_out).uniform_(-bound, bound)))
 
     def pre_activation(self, x: torch.Tensor) -> torch.Tensor:
         """The output before ``out_act``."""
+        shape = x.shape
+        if self.shared:  # all agents' inputs through the one network: (N, B, in) -> (1, N·B, in)
+            x = x.reshape(1, -1, shape[-1])
         last = len(self.weights) - 1
         for layer, (W, b) in enumerate(zip(self.weights, self.biases)):
             x = torch.baddbmm(b, x, W)
             if layer < last:
                 x = torch.relu(x)
-        return x
+        return x.reshape(*shape[:-1], x.shape[-1]) if self.shared else x
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x = self.pre_activation(x)
@@ -249,9 +258,10 @@ class MADDPG:
             raise ValueError(f"{len(self.agents)} agent names for n_agents={n_agents}")
         q_in = n_agents * (obs_dim + act_dim) if config.centralized else obs_dim + act_dim
         h = list(config.hidden)
-        self.actors = AgentMLPs(n_agents, [obs_dim, *h, act_dim], out_act=torch.tanh)
+        shared = config.shared_actor
+        self.actors = AgentMLPs(n_agents, [obs_dim, *h, act_dim], out_act=torch.tanh, shared=shared)
         self.critics = AgentMLPs(n_agents, [q_in, *h, 1])
-        self.actors_targ = AgentMLPs(n_agents, [obs_dim, *h, act_dim], out_act=torch.tanh)
+        self.actors_targ = AgentMLPs(n_agents, [obs_dim, *h, act_dim], out_act=torch.tanh, shared=shared)
         self.critics_targ = AgentMLPs(n_agents, [q_in, *h, 1])
         self.actors_targ.load_state_dict(self.actors.state_dict())        # θ' = θ, φ' = φ at the start
         self.critics_targ.load_state_dict(self.critics.state_dict())
