@@ -165,6 +165,30 @@ def tiny_config(**kw):
     return M.MADDPGConfig(**{**base, **kw})
 
 
+def test_augment_sees_every_sampled_batch_and_its_output_is_what_trains():
+    env = functools.partial(BatchedPositionControl, 4, max_steps=15)
+    cfg = tiny_config(total_steps=800, learning_starts=400)
+    calls = []
+
+    def identity(batch, rng):
+        calls.append({k: v.shape for k, v in batch.items()})
+        return batch
+
+    plain, _ = M.train(env(), cfg, seed=2)
+    same, _ = M.train(env(), cfg, seed=2, augment=identity)
+    # one call per update: the joint steps at which 400, 404, ..., 800 transitions are stored,
+    # two updates each
+    assert len(calls) == ((800 - 400) // 4 + 1) * 2 and calls[0]["obs"] == (64, 2, 2)
+    obs = np.random.default_rng(0).uniform(-1, 1, (5, 2, 2)).astype(np.float32)
+    np.testing.assert_array_equal(same.act(obs), plain.act(obs))  # an identity changes nothing
+
+    def no_reward(batch, rng):  # the update must use what augment returns
+        return {**batch, "reward": np.zeros_like(batch["reward"])}
+
+    other, _ = M.train(env(), cfg, seed=2, augment=no_reward)
+    assert not np.array_equal(other.act(obs), plain.act(obs))
+
+
 def test_short_training_clearly_improves():
     """A tiny instance (25-step episodes, no penalty, 4000 env steps): the robots learn to head
     for their goals: the final distance to the goal drops from ~1.4 to well under half of it."""

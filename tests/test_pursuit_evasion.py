@@ -8,9 +8,12 @@ import pytest
 from pettingzoo.test import parallel_api_test
 
 from course_lib.envs.pursuit_evasion import (
+    SQUARE_SYMMETRIES,
     PursuitEvasionEnv,
     evader_direction,
     pursuer_observations,
+    symmetry_augment,
+    transform_observations,
     unicycle_step,
 )
 
@@ -334,3 +337,62 @@ def test_run_episodes_reports_the_closest_approach():
     assert r["closest"].shape == (6,) and caught.any() and (~caught).any()
     assert np.all(r["closest"][caught] < 2.0) and np.all(r["closest"][~caught] >= 2.0)
     assert np.all(r["closest"] <= np.array(starts) + 1e-9)
+
+
+def _mapped_state(state, R):
+    """(x, y, φ) rows mapped by the symmetry R about the arena's centre (50, 50)."""
+    xy = (state[..., :2] - 50.0) @ R.T + 50.0
+    h = np.stack([np.cos(state[..., 2]), np.sin(state[..., 2])], -1) @ R.T
+    return np.concatenate([xy, np.arctan2(h[..., 1], h[..., 0])[..., None]], -1)
+
+
+def test_square_symmetries_are_the_eight_orthogonal_maps_of_the_square():
+    mats = SQUARE_SYMMETRIES
+    assert len({m.tobytes() for m in mats}) == 8
+    for m in mats:
+        np.testing.assert_allclose(m @ m.T, np.eye(2))
+        corners = np.array([[0, 0], [1, 0], [1, 1], [0, 1]]) - 0.5
+        assert {tuple(c) for c in (corners @ m.T + 0.5).round(9)} == {(0, 0), (1, 0), (1, 1), (0, 1)}
+    assert sorted(np.linalg.det(mats).round()) == [-1] * 4 + [1] * 4
+
+
+@pytest.mark.parametrize("g", range(8))
+def test_the_simulator_is_equivariant_under_every_symmetry(g):
+    """Start a second env in the mapped state and feed it the mapped actions (turns reversed by a
+    reflection): for 80 steps its observations are the mapped observations of the first and its
+    rewards and terminations are the same. This is what makes symmetry_augment valid."""
+    R, det = SQUARE_SYMMETRIES[g], round(np.linalg.det(SQUARE_SYMMETRIES[g]))
+    rng = np.random.default_rng(g)
+    e1, e2 = PursuitEvasionEnv(), PursuitEvasionEnv()
+    o1, _ = e1.reset(seed=100 + g)
+    o2, _ = e2.reset(options={"pursuers": _mapped_state(e1.pursuers, R),
+                              "evader": _mapped_state(e1.evader, R)})
+    for _ in range(80):
+        for a in o1:
+            np.testing.assert_allclose(transform_observations(o1[a], g), o2[a], atol=1e-5)
+        if not e1.agents:
+            break
+        act = {a: rng.uniform(-1, 1, 1).astype(np.float32) for a in e1.agents}
+        o1, r1, te1, tr1, _ = e1.step(act)
+        o2, r2, te2, tr2, _ = e2.step({a: det * u for a, u in act.items()})
+        assert r1 == pytest.approx(r2, abs=1e-6) and te1 == te2 and tr1 == tr2
+
+
+def test_symmetry_augment_maps_each_transition_and_keeps_rewards():
+    env = PursuitEvasionEnv()
+    rng = np.random.default_rng(0)
+    obs = np.stack([np.stack(list(env.reset(seed=s)[0].values())) for s in range(64)])
+    batch = {"obs": obs, "next_obs": obs[::-1].copy(),
+             "action": rng.uniform(-1, 1, (64, 4, 1)).astype(np.float32),
+             "reward": rng.uniform(-1, 0, (64, 4)).astype(np.float32), "terminated": np.zeros(64, np.float32)}
+    out = symmetry_augment(batch, np.random.default_rng(1))
+    g = np.random.default_rng(1).integers(0, 8, 64)  # the same draws
+    assert len(set(g)) == 8
+    for b in range(64):
+        np.testing.assert_allclose(out["obs"][b], transform_observations(obs[b], g[b]), atol=1e-6)
+        np.testing.assert_allclose(out["next_obs"][b], transform_observations(obs[::-1][b], g[b]), atol=1e-6)
+        det = round(np.linalg.det(SQUARE_SYMMETRIES[g[b]]))
+        np.testing.assert_array_equal(out["action"][b], batch["action"][b] * det)
+    assert out["reward"] is batch["reward"] and out["obs"].dtype == np.float32
+    np.testing.assert_array_equal(out["obs"][..., 8:], obs[..., 8:])  # distances do not change
+    assert np.all((out["obs"][..., :2] >= 0) & (out["obs"][..., :2] <= 1))

@@ -20,6 +20,12 @@ from the replay buffer ``D`` (eq. 16):
 * soft target updates, eqs. (8) and (15): ``θ'_i ← τ θ_i + (1 - τ) θ'_i``
   (:func:`course_lib.algos.ddpg.soft_update`, reused from lecture 03).
 
+``shared_actor=True`` gives all agents *one* actor ``μ_θ`` (parameter sharing, the usual
+choice for a swarm of identical robots, e.g. lecture 06's pursuers): execution stays
+decentralized (agent ``i`` still acts on its own ``s_i`` alone), and the actor's gradient is
+the sum of every agent's eq. (17) gradient, so each agent's experience trains the one
+policy. The critics stay one per agent.
+
 The N actors (and the N critics) are stored as *one* stack of N independent
 MLPs (:class:`AgentMLPs`, weights of shape ``(N, in, out)``, evaluated with one
 batched matrix product): mathematically the same as N separate networks with N
@@ -474,7 +480,8 @@ _RESERVED = ("episode", "env_steps", "time", "return", "agent_returns", "critic_
 
 
 def train(env, config: MADDPGConfig = MADDPGConfig(), seed: int = 0, progress: bool = False,
-          desc: str = "MADDPG", callback: Callable[[dict], None] | None = None):
+          desc: str = "MADDPG", callback: Callable[[dict], None] | None = None,
+          augment: Callable[[dict, np.random.Generator], dict] | None = None):
     """Train MADDPG (``config.centralized=True``) or independent DDPG; returns ``(agents, history)``.
 
     ``env``: a batched env, a PettingZoo ParallelEnv, or a callable making one
@@ -482,7 +489,9 @@ def train(env, config: MADDPGConfig = MADDPGConfig(), seed: int = 0, progress: b
     the replay sampling and the env (copy ``k`` gets ``seed + k``).
     ``progress`` shows a tqdm bar; ``callback(history_so_far)`` is called after
     every finished batch of episodes (e.g. a live plot). See the module
-    docstring for ``history``.
+    docstring for ``history``. ``augment(batch, rng)``, if given, maps every sampled
+    mini-batch to an equally valid one before the update (e.g. a symmetry of the task
+    applied to each transition: :func:`course_lib.envs.pursuit_evasion.symmetry_augment`).
     """
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
@@ -523,7 +532,8 @@ def train(env, config: MADDPGConfig = MADDPGConfig(), seed: int = 0, progress: b
             ep_ret += r
             if steps >= c.learning_starts:
                 for _ in range(c.updates_per_step):
-                    losses.append(agents.update(buffer.sample(c.batch_size, rng)))
+                    batch = buffer.sample(c.batch_size, rng)
+                    losses.append(agents.update(batch if augment is None else augment(batch, rng)))
             if done.any():
                 metrics = _episode_metrics(infos, n_envs)
                 loss = np.mean(losses, axis=0) if losses else (np.nan, np.nan)

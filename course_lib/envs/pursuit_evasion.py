@@ -562,6 +562,54 @@ class PursuitEvasionEnv(ParallelEnv):
         self._fig = None
 
 
+# -- the symmetries of the square arena -----------------------------------------------------------
+
+#: The 8 symmetries of the square (the dihedral group D4) as 2 × 2 matrices about its centre:
+#: the identity, rotations by 90°, 180°, 270°, and the reflections in the two axes and the
+#: two diagonals.
+SQUARE_SYMMETRIES = np.array([[[1, 0], [0, 1]], [[0, -1], [1, 0]], [[-1, 0], [0, -1]], [[0, 1], [-1, 0]],
+                              [[1, 0], [0, -1]], [[-1, 0], [0, 1]], [[0, 1], [1, 0]], [[0, -1], [-1, 0]]],
+                             dtype=float)
+
+
+def transform_observations(obs: np.ndarray, g) -> np.ndarray:
+    """Observations (scaled, ``velocity_obs="xy"``, shape ``(..., N + 7)``) of the mirrored or
+    rotated arena: symmetry ``g`` (an index, or an array of indices broadcast over the leading
+    axes) of :data:`SQUARE_SYMMETRIES`.
+
+    Positions turn about the arena's centre (0.5 in scaled units), velocities turn with them,
+    the pursuer-pursuer distances stay. Nothing in the task singles out a direction (square
+    arena, uniform starts, the evader's rule is geometric), so the mapped episode is exactly
+    as likely as the original, with the same rewards.
+    """
+    obs = np.asarray(obs)
+    R = SQUARE_SYMMETRIES[np.asarray(g)]                                # (..., 2, 2)
+    out = obs.copy()
+    for lo, centred in ((0, True), (2, False), (4, True), (6, False)):
+        v = obs[..., lo:lo + 2] - (0.5 if centred else 0.0)
+        out[..., lo:lo + 2] = np.einsum("...ij,...j->...i", R, v) + (0.5 if centred else 0.0)
+    return out.astype(obs.dtype)
+
+
+def symmetry_augment(batch: dict, rng: np.random.Generator) -> dict:
+    """A replay mini-batch with one random symmetry of the arena applied to each transition.
+
+    For :func:`course_lib.algos.maddpg.train` (``augment=``): transition ``b`` of
+    ``batch`` (``obs``/``next_obs`` of shape ``(B, N, N + 7)``, ``action`` ``(B, N, 1)``) gets
+    symmetry ``g_b`` on all agents' observations; a reflection reverses every turn, so the
+    angular velocities change sign where ``det R = −1``. Rewards and terminations stay.
+    Eight times the data for the critic, for free.
+    """
+    B = len(batch["obs"])
+    g = rng.integers(0, len(SQUARE_SYMMETRIES), B)
+    det = np.linalg.det(SQUARE_SYMMETRIES[g]).round()[:, None, None]    # +1 rotation, −1 reflection
+    out = dict(batch)
+    out["obs"] = transform_observations(batch["obs"], g[:, None])
+    out["next_obs"] = transform_observations(batch["next_obs"], g[:, None])
+    out["action"] = (batch["action"] * det).astype(batch["action"].dtype)
+    return out
+
+
 # -- baselines ------------------------------------------------------------------------------------
 
 
