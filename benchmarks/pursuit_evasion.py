@@ -1,8 +1,10 @@
 """Lecture 06's target: MADDPG pursuers (Table 1) vs the Voronoi evader, time and capture rate.
 
 Trains four pursuers with :func:`course_lib.pretrained.maddpg_pursuit.course_config`
-(the paper's Table 1 with learning rates 1e-3, γ 0.95, τ 0.01; ``--table1`` for Table 1 exactly;
-``--episodes`` × 256 transitions) and reports, in one run:
+(the paper's Table 1 with the course's changes: one shared actor, learning rates 3e-4/1e-3,
+γ 0.95, τ 0.01, noise 0.6 → 0.1) on the arena's symmetries (``--no-augment`` to switch that
+off; ``--table1`` for Table 1 exactly, without them; ``--episodes`` × 256 transitions) and
+reports, in one run:
 
 * the wall time of the training (the issue's target: ≤ 15 minutes on the course machine);
 * the capture-rate curve of the training episodes (last 50, with exploration noise, the
@@ -32,8 +34,6 @@ import time
 
 import torch
 
-from course_lib.algos import maddpg
-from course_lib.envs.pursuit_evasion import PursuitEvasionEnv
 from course_lib.pretrained import maddpg_pursuit as mp
 
 
@@ -45,6 +45,7 @@ def main(argv=None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--json", default=None)
     ap.add_argument("--table1", action="store_true", help="Table 1 exactly (learning rates 1e-4)")
+    ap.add_argument("--no-augment", action="store_true", help="no symmetry augmentation")
     ap.add_argument("--save-checkpoint", action="store_true")
     args = ap.parse_args(argv)
     overrides = {}
@@ -56,8 +57,8 @@ def main(argv=None) -> int:
           f"load average {os.getloadavg()[0]:.1f}")
     print(cfg)
     t0 = time.perf_counter()
-    agents, history = maddpg.train(PursuitEvasionEnv, cfg, seed=args.seed, progress=True,
-                                   desc="MADDPG pursuers")
+    augment = not (args.no_augment or args.table1)
+    agents, history = mp.train_swarm(cfg, seed=args.seed, progress=True, augment=augment)
     minutes = (time.perf_counter() - t0) / 60
     curve = mp.capture_curve(history, 50)
     first90 = mp.first_episode_reaching(history, 0.9, 50)
@@ -65,7 +66,8 @@ def main(argv=None) -> int:
     result = {
         "date": str(datetime.date.today()), "machine": f"{platform.machine()}, {os.cpu_count()} cores",
         "load_average_end": round(os.getloadavg()[0], 2), "seed": args.seed, "episodes_budget": args.episodes,
-        "overrides": overrides, "training_minutes": round(minutes, 2), "training_episodes": int(len(curve)),
+        "overrides": overrides, "augment": augment, "training_minutes": round(minutes, 2),
+        "training_episodes": int(len(curve)),
         "transitions": int(history["env_steps"][-1]) if len(curve) else 0,
         "capture_rate_at_episode_350": float(curve[349]) if len(curve) >= 350 else None,
         "capture_rate_last_50": float(curve[-1]) if len(curve) else None,

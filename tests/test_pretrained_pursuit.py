@@ -40,7 +40,17 @@ def test_shipped_actors_reproduce_their_recorded_captures():
     n = 15
     got = run_episodes(PursuitEvasionEnv(), mp.policy_of(agents), n, rec["eval_seed"])
     np.testing.assert_array_equal(got["captured"], rec["maddpg_captured"][:n])
-    assert rec["maddpg_capture_rate"] >= rec["random_capture_rate"] + 0.3  # recorded: 0.45 vs 0.00
+    assert rec["maddpg_capture_rate"] >= rec["random_capture_rate"] + 0.5  # recorded: 0.85 vs 0.00
+
+
+def test_the_shipped_record_was_made_by_todays_recipe():
+    """The record's configuration is course_config() with the symmetries: a change to the recipe
+    without retraining the shipped actors fails here."""
+    rec = json.loads(mp.RECORD.read_text())
+    cfg = {k: (list(v) if isinstance(v, tuple) else v) for k, v in mp.course_config().__dict__.items()}
+    assert rec["config"] == cfg
+    assert rec["augment"] is mp.COURSE_AUGMENT and rec["seed"] == 0
+    assert mp.load_actors().config.shared_actor == cfg["shared_actor"]
 
 
 def test_rlcourse_eval_maddpg_pursuit_prints_one_json_line():

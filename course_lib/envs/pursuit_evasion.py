@@ -75,6 +75,14 @@ API test passes one).
 :func:`random_policy` (uniform ω) and :func:`pure_pursuit_policy` (every pursuer turns
 toward the evader as fast as it can); :func:`run_episodes` measures a policy's capture rate.
 
+## Symmetries
+Nothing in the task singles out a direction: the arena is a square, the starts are uniform
+and the evader's rule is geometric. Each of the square's 8 symmetries
+(:data:`SQUARE_SYMMETRIES`, rotations by multiples of 90° and four reflections) maps an
+episode to an equally likely one with the same rewards; a reflection reverses every turn
+(ω → −ω). :func:`transform_observations` maps observations, :func:`symmetry_augment` maps
+replay mini-batches for MADDPG (``maddpg.train(..., augment=symmetry_augment)``).
+
 ## Episode end
 ``terminated`` (all agents) when the evader is captured; ``truncated`` after
 ``max_cycles`` = 256 steps. ``infos[agent]`` holds ``captured`` (bool), ``d_min`` [m],

@@ -28,20 +28,31 @@ update per four transitions: with Table 1's networks that is already about the m
 15-minute run on two CPU cores affords).
 
 :func:`paper_config` is Table 1 exactly (the documented default). The course trains with
-:func:`course_config`, which changes :data:`COURSE`: learning rates 1e-3 instead of 1e-4,
-and γ = 0.95, τ = 0.01 (lecture 05's MADDPG defaults) instead of 0.99 and 0.1. Measured on
-2026-12-13, seed 0, 350 × 256 transitions, one update per four transitions:
+:func:`course_config`, which changes :data:`COURSE`, and on the arena's symmetries
+(:data:`COURSE_AUGMENT`, :func:`course_lib.envs.pursuit_evasion.symmetry_augment`):
 
-* learning rates 1e-4 (one update per eight transitions): 3 % captures in training
-  episodes 120–160; we stopped it;
-* Table 1 with learning rates 1e-3: 38 % captures over training episodes 301–350, 32 % in
-  the deterministic evaluation (100 starts);
-* :data:`COURSE` (the shipped checkpoint): 30 % over training episodes 301–350, 45 % in
-  the deterministic evaluation; pure pursuit gets 91 %, random pursuers 0 % on the same
-  starts.
+* **one actor for the four pursuers** (``shared_actor``): the swarm's robots are identical,
+  so every pursuer's experience trains the one policy (execution stays decentralized);
+* **every replay mini-batch mapped by a random symmetry of the square arena** (8 of them):
+  eight times the data at no cost, exact because the simulator is equivariant;
+* learning rates 3e-4 (actor) and 1e-3 (critic) instead of 1e-4, γ = 0.95 and τ = 0.01
+  (lecture 05's MADDPG defaults) instead of 0.99 and 0.1;
+* exploration noise σ from 0.6 down to 0.1 (the paper gives none; :data:`UNSTATED` has
+  our plain default 0.2 → 0.05).
 
-None of them reaches the paper's "close to 100 % after 350 episodes" in our budget; the
-paper presumably updated after every transition (Listing 1), four times as often.
+Measured on 2026-12-13, seed 0, 350 × 256 transitions, one update per four transitions,
+capture rate over training episodes 301–350 / deterministic evaluation on 100 starts
+(benchmarks/RESULTS.md has every run):
+
+* Table 1 exactly (learning rates 1e-4): 3 % captures in training episodes 120–160 (stopped);
+* Table 1 with learning rates 1e-3: 38 % / 32 %;
+* lr 1e-3, γ 0.95, τ 0.01, one actor per pursuer (the previously shipped run): 30 % / 45 %;
+* plus the shared actor, noise 0.4 → 0.1, actor lr 3e-4: 72 % / 78 % (seed 1: 74 % / 86 %);
+* plus the symmetries: 82 % / 68 %; with noise 0.6 → 0.1, :func:`course_config`: 84 %;
+* pure pursuit gets 91 %, random pursuers 0 % on the same starts.
+
+The paper's "close to 100 % after 350 episodes" is not reached; the curves are still rising
+there (90 % by episode 370–382 in two of the runs).
 """
 
 from __future__ import annotations
@@ -61,7 +72,9 @@ EPISODE_LENGTH = 256      # Table 1
 PAPER_EPISODES = 350      # "after approximately 350 episodes ... just under 100% captures" (Figure 5)
 TABLE1 = dict(gamma=0.99, tau=0.1, hidden=(256, 128), actor_lr=1e-4, critic_lr=1e-4, batch_size=256)
 UNSTATED = dict(n_envs=4, updates_per_step=1, learning_starts=2_000, action_noise=0.2, noise_final=0.05)
-COURSE = dict(actor_lr=1e-3, critic_lr=1e-3, gamma=0.95, tau=0.01)
+COURSE = dict(actor_lr=3e-4, critic_lr=1e-3, gamma=0.95, tau=0.01, shared_actor=True, action_noise=0.6,
+              noise_final=0.1)
+COURSE_AUGMENT = True  # train on the arena's 8 symmetries (pursuit_evasion.symmetry_augment)
 EVAL_SEED, EVAL_EPISODES = 50_000, 100
 
 
@@ -83,6 +96,17 @@ def paper_config(episodes: int = PAPER_EPISODES, **overrides):
 def course_config(episodes: int = PAPER_EPISODES, **overrides):
     """:func:`paper_config` with the course's changes (:data:`COURSE`); what the lecture trains."""
     return paper_config(episodes, **{**COURSE, **overrides})
+
+
+def train_swarm(config, seed: int = 0, progress: bool = True, augment: bool = COURSE_AUGMENT,
+                desc: str = "MADDPG pursuers"):
+    """Lecture 05's ``maddpg.train`` on :class:`PursuitEvasionEnv` (``config.n_envs`` copies), with
+    every replay mini-batch mapped by a random symmetry of the arena if ``augment``."""
+    from course_lib.algos.maddpg import train
+    from course_lib.envs.pursuit_evasion import PursuitEvasionEnv, symmetry_augment
+
+    return train(PursuitEvasionEnv, config, seed=seed, progress=progress, desc=desc,
+                 augment=symmetry_augment if augment else None)
 
 
 def capture_curve(history: dict, window: int = 50):
@@ -176,13 +200,9 @@ def train(seed: int = 0, out_dir: Path | str = HERE, progress: bool = True, epis
           **overrides) -> int:
     import torch
 
-    from course_lib.algos.maddpg import train as maddpg_train
-    from course_lib.envs.pursuit_evasion import PursuitEvasionEnv
-
     cfg = course_config(episodes, **overrides)
     t0 = time.time()
-    agents, history = maddpg_train(PursuitEvasionEnv, cfg, seed=seed, progress=progress,
-                                   desc="MADDPG pursuit-evasion")
+    agents, history = train_swarm(cfg, seed=seed, progress=progress, augment=COURSE_AUGMENT)
     minutes = (time.time() - t0) / 60
     out_dir = Path(out_dir)
     save_actors(agents, out_dir / CHECKPOINT.name)
@@ -191,7 +211,7 @@ def train(seed: int = 0, out_dir: Path | str = HERE, progress: bool = True, epis
               "date": time.strftime("%Y-%m-%d"),
               "machine": f"{platform.machine()}, {platform.python_version()}, torch {torch.__version__}",
               "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items()},
-              "env_steps": int(history["env_steps"][-1]) if len(curve) else 0,
+              "augment": COURSE_AUGMENT, "env_steps": int(history["env_steps"][-1]) if len(curve) else 0,
               "training_episodes": int(len(curve)), "wall_time_minutes": round(minutes, 2),
               "first_episode_capture_rate_90": first_episode_reaching(history, 0.9),
               "capture_rate_last_50_training_episodes": float(curve[-1]) if len(curve) else None,
