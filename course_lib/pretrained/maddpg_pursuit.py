@@ -2,8 +2,8 @@
 
 ``rlcourse train maddpg-pursuit [--seed S]`` trains lecture 05's MADDPG
 (:mod:`course_lib.algos.maddpg`) on :class:`~course_lib.envs.pursuit_evasion.PursuitEvasionEnv`
-with :func:`paper_config` and writes ``maddpg_pursuit.pt`` (the four actors only: that is
-all decentralized execution needs) and ``maddpg_pursuit.json`` (command, seed, steps,
+with :func:`course_config` on the arena's symmetries and writes ``maddpg_pursuit.pt`` (the
+actors only: that is all decentralized execution needs) and ``maddpg_pursuit.json`` (command, seed, steps,
 episodes, wall time, the capture-rate curve's milestones and a deterministic evaluation
 against the random and pure-pursuit baselines on the same starts).
 ``rlcourse eval maddpg-pursuit`` evaluates the shipped actors.
@@ -48,11 +48,12 @@ capture rate over training episodes 301–350 / deterministic evaluation on 100 
 * Table 1 with learning rates 1e-3: 38 % / 32 %;
 * lr 1e-3, γ 0.95, τ 0.01, one actor per pursuer (the previously shipped run): 30 % / 45 %;
 * plus the shared actor, noise 0.4 → 0.1, actor lr 3e-4: 72 % / 78 % (seed 1: 74 % / 86 %);
-* plus the symmetries: 82 % / 68 %; with noise 0.6 → 0.1, :func:`course_config`: 84 %;
+* plus the symmetries: 82 % / 68 %; with noise 0.6 → 0.1, i.e. :func:`course_config`, the
+  shipped run: 84 % / 85 % (seed 1: 68 % / 97 %);
 * pure pursuit gets 91 %, random pursuers 0 % on the same starts.
 
 The paper's "close to 100 % after 350 episodes" is not reached; the curves are still rising
-there (90 % by episode 370–382 in two of the runs).
+there (90 % by episodes 370–390 in three of the runs).
 """
 
 from __future__ import annotations
