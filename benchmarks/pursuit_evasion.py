@@ -60,37 +60,26 @@ def main(argv=None) -> int:
     augment = not (args.no_augment or args.table1)
     agents, history = mp.train_swarm(cfg, seed=args.seed, progress=True, augment=augment)
     minutes = (time.perf_counter() - t0) / 60
+    command = "python benchmarks/pursuit_evasion.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    record = mp.make_record(agents, history, cfg, minutes, args.seed, command, augment, args.eval_episodes)
+    record.update(load_average_end=round(os.getloadavg()[0], 2), episodes_budget=args.episodes,
+                  overrides=overrides)
     curve = mp.capture_curve(history, 50)
-    first90 = mp.first_episode_reaching(history, 0.9, 50)
-    evals = mp.compare(agents, args.eval_episodes, mp.EVAL_SEED)
-    result = {
-        "date": str(datetime.date.today()), "machine": f"{platform.machine()}, {os.cpu_count()} cores",
-        "load_average_end": round(os.getloadavg()[0], 2), "seed": args.seed, "episodes_budget": args.episodes,
-        "overrides": overrides, "augment": augment, "training_minutes": round(minutes, 2),
-        "training_episodes": int(len(curve)),
-        "transitions": int(history["env_steps"][-1]) if len(curve) else 0,
-        "capture_rate_at_episode_350": float(curve[349]) if len(curve) >= 350 else None,
-        "capture_rate_last_50": float(curve[-1]) if len(curve) else None,
-        "first_episode_capture_rate_90": first90, **evals,
-    }
-    r, rnd = evals["maddpg_capture_rate"], evals["random_capture_rate"]
-    pp = evals["pure_pursuit_capture_rate"]
-    print(f"\ntraining: {minutes:.1f} min for {len(curve)} episodes ({result['transitions']} transitions); "
+    first90 = record["first_episode_capture_rate_90"]
+    r, rnd = record["maddpg_capture_rate"], record["random_capture_rate"]
+    pp = record["pure_pursuit_capture_rate"]
+    print(f"\ntraining: {minutes:.1f} min for {len(curve)} episodes ({record['transitions']} transitions); "
           f"target ≤ 15 min")
     print(f"capture rate of the last 50 training episodes at episode 350: "
-          f"{result['capture_rate_at_episode_350']}; first episode at ≥ 90 %: {first90} (target ≤ 350)")
+          f"{record['capture_rate_at_episode_350']}; first episode at ≥ 90 %: {first90} (target ≤ 350)")
     print(f"deterministic evaluation over {args.eval_episodes} starts: MADDPG {r:.2f}, random {rnd:.2f}, "
           f"pure pursuit {pp:.2f}; MADDPG / pure pursuit = {r / pp if pp else float('nan'):.2f}, "
           f"MADDPG − random = {r - rnd:+.2f}")
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({**result, "capture_curve": curve.tolist()}, f, indent=1)
+            json.dump({**record, "capture_curve": curve.tolist()}, f, indent=1)
     if args.save_checkpoint:
         mp.save_actors(agents, mp.CHECKPOINT)
-        record = {"command": "python benchmarks/pursuit_evasion.py "
-                  + " ".join(sys.argv[1:] if argv is None else argv),
-                  "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items()},
-                  **result, "eval_episodes": args.eval_episodes, "eval_seed": mp.EVAL_SEED}
         mp.RECORD.write_text(json.dumps(record, indent=1))
         print(f"wrote {mp.CHECKPOINT} and {mp.RECORD}")
     return 0

@@ -53,6 +53,24 @@ def test_the_shipped_record_was_made_by_todays_recipe():
     assert mp.load_actors().config.shared_actor == cfg["shared_actor"]
 
 
+def test_the_recipe_and_the_benchmark_write_the_record_the_lecture_reads(tmp_path):
+    """`rlcourse train maddpg-pursuit` (here 4 episodes, 3 evaluation starts) writes actors that load
+    and a record with every field lecture 06 and the tests above read, like the shipped one."""
+    torch.set_num_threads(1)
+    assert mp.train(seed=0, out_dir=tmp_path, progress=False, episodes=4, eval_episodes=3) == 0
+    rec = json.loads((tmp_path / mp.RECORD.name).read_text())
+    shipped = json.loads(mp.RECORD.read_text())
+    needed = {"command", "seed", "config", "augment", "training_minutes", "training_episodes", "transitions",
+              "capture_rate_at_episode_350", "first_episode_capture_rate_90", "date", "machine",
+              "eval_episodes", "eval_seed", "maddpg_capture_rate", "maddpg_captured", "random_capture_rate",
+              "pure_pursuit_capture_rate"}
+    assert needed <= set(rec) and needed <= set(shipped)
+    assert 0 < rec["transitions"] <= 4 * 256 and rec["training_episodes"] >= 1
+    assert len(rec["maddpg_captured"]) == 3 and rec["augment"] is True
+    agents = mp.load_actors(tmp_path / mp.CHECKPOINT.name)
+    assert agents.config.shared_actor and agents.n_agents == 4
+
+
 def test_rlcourse_eval_maddpg_pursuit_prints_one_json_line():
     out = subprocess.run([sys.executable, "-m", "course_lib.cli", "eval", mp.NAME, "--episodes", "3"],
                          capture_output=True, text=True, timeout=300)

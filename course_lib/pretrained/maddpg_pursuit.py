@@ -114,7 +114,7 @@ def capture_curve(history: dict, window: int = 50):
     """The capture rate of the last ``window`` training episodes, after every episode (Figure 5)."""
     import numpy as np
 
-    c = np.asarray(history["captured"], dtype=float)
+    c = np.asarray(history.get("captured", []), dtype=float)  # none before an episode ends
     if not len(c):
         return c
     cs = np.concatenate([[0.0], np.cumsum(c)])
@@ -197,30 +197,42 @@ def compare(agents, episodes: int = EVAL_EPISODES, seed: int = EVAL_SEED) -> dic
     return out
 
 
-def train(seed: int = 0, out_dir: Path | str = HERE, progress: bool = True, episodes: int = PAPER_EPISODES,
-          **overrides) -> int:
+def make_record(agents, history: dict, config, minutes: float, seed: int, command: str,
+                augment: bool = COURSE_AUGMENT, eval_episodes: int = EVAL_EPISODES) -> dict:
+    """The record of one training run (what ``maddpg_pursuit.json`` holds and the lecture reads):
+    command, seed, configuration, time, the capture-rate curve's milestones, and a deterministic
+    evaluation next to the random and pure-pursuit baselines on the same starts."""
+    import os
+
     import torch
 
+    curve = capture_curve(history)
+    return {"command": command, "seed": seed, "date": time.strftime("%Y-%m-%d"),
+            "machine": f"{platform.machine()}, {os.cpu_count()} cores",
+            "torch": torch.__version__,
+            "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in config.__dict__.items()},
+            "augment": augment, "training_minutes": round(minutes, 2),
+            "training_episodes": int(len(curve)),
+            "transitions": int(history["env_steps"][-1]) if len(curve) else 0,
+            "capture_rate_at_episode_350": float(curve[349]) if len(curve) >= 350 else None,
+            "capture_rate_last_50": float(curve[-1]) if len(curve) else None,
+            "first_episode_capture_rate_90": first_episode_reaching(history, 0.9),
+            "eval_episodes": eval_episodes, "eval_seed": EVAL_SEED,
+            **compare(agents, eval_episodes, EVAL_SEED)}
+
+
+def train(seed: int = 0, out_dir: Path | str = HERE, progress: bool = True, episodes: int = PAPER_EPISODES,
+          eval_episodes: int = EVAL_EPISODES, **overrides) -> int:
     cfg = course_config(episodes, **overrides)
     t0 = time.time()
     agents, history = train_swarm(cfg, seed=seed, progress=progress, augment=COURSE_AUGMENT)
     minutes = (time.time() - t0) / 60
     out_dir = Path(out_dir)
     save_actors(agents, out_dir / CHECKPOINT.name)
-    curve = capture_curve(history)
-    record = {"command": f"rlcourse train {NAME} --seed {seed}", "seed": seed,
-              "date": time.strftime("%Y-%m-%d"),
-              "machine": f"{platform.machine()}, {platform.python_version()}, torch {torch.__version__}",
-              "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items()},
-              "augment": COURSE_AUGMENT, "env_steps": int(history["env_steps"][-1]) if len(curve) else 0,
-              "training_episodes": int(len(curve)), "wall_time_minutes": round(minutes, 2),
-              "first_episode_capture_rate_90": first_episode_reaching(history, 0.9),
-              "capture_rate_last_50_training_episodes": float(curve[-1]) if len(curve) else None,
-              "capture_rate_at_episode_350": float(curve[349]) if len(curve) >= 350 else None,
-              "eval_episodes": EVAL_EPISODES, "eval_seed": EVAL_SEED,
-              **compare(agents, EVAL_EPISODES, EVAL_SEED)}
+    record = make_record(agents, history, cfg, minutes, seed, f"rlcourse train {NAME} --seed {seed}",
+                         COURSE_AUGMENT, eval_episodes)
     (out_dir / RECORD.name).write_text(json.dumps(record, indent=1))
-    print(json.dumps({k: record[k] for k in record if k != "config"}))
+    print(json.dumps({k: v for k, v in record.items() if k != "config" and not k.endswith("_captured")}))
     return 0
 
 
