@@ -21,8 +21,11 @@ def test_ppo_walker_checkpoint_walks():
                 "max_average_reward", "max_episode_reward"):
         assert key in rec
     assert rec["command"].startswith("rlcourse train ppo-walker") and rec["eval_episodes"] == 100
-    # issue 5 asks for >= 300 (solved); the shipped checkpoint records 290.9 (still open)
-    assert rec["eval_mean_return"] >= 290 and rec["eval_std_return"] > 0
+    # issue 5: >= 300 over the 100 evaluation episodes (the env's "solved"); recorded: 309.7
+    assert rec["eval_mean_return"] >= 300 and rec["eval_std_return"] > 0
+    cfg = {**ppo_walker.CONFIG, "hidden": list(ppo_walker.CONFIG["hidden"]),
+           "log_std_bounds": list(ppo_walker.CONFIG["log_std_bounds"])}
+    assert rec["config"] == cfg  # the record was made by today's recipe
     assert rec["steps"] >= ppo_walker.CONFIG["total_steps"] - ppo_walker.CONFIG["n_envs"] * \
         ppo_walker.CONFIG["n_steps"]  # the recorded run is the recipe's full budget
 

@@ -21,15 +21,27 @@ EVAL_SEED = 1_000
 EVAL_EPISODES = 100
 
 #: The configuration of the shipped checkpoint: rl-zoo's hyperparameters for the walker
-#: (32 envs x 2048 steps, minibatch 64, lr 3e-4, gamma 0.999, clip 0.18), the learning rate
-#: annealed linearly on a 10M-step schedule, stopped after 3M steps (46 updates). In our
-#: 10M-step run the deterministic policy was best there and then degraded while log sigma
-#: grew again; faster settings (16 x 256 steps, minibatch 512, lr 1e-3, gamma 0.99) learn
-#: in 1-2M steps but collapse sigma and fall more often (benchmarks/RESULTS.md).
-CONFIG = dict(env_id="BipedalWalker-v3", n_envs=32, n_steps=2048, total_steps=46 * 32 * 2048,
+#: (32 envs x 2048 steps, minibatch 64, lr 3e-4, gamma 0.999, clip 0.18), with two changes:
+#: log sigma kept at or below -0.7 from the start (sigma <= 0.50; without the bound our
+#: 10M-step zoo run let sigma grow again after 3M steps and its deterministic walker got worse)
+#: and the lr annealed linearly on a 76-update (about 5M-step) schedule; training stops after
+#: 52 updates = 3,407,872 steps. The update count was picked on 20 held-out episodes
+#: (seeds 200000...), not on the evaluation seeds (benchmarks/RESULTS.md).
+ROLLOUT = 32 * 2048
+CONFIG = dict(env_id="BipedalWalker-v3", n_envs=32, n_steps=2048, total_steps=52 * ROLLOUT,
               gamma=0.999, lam=0.95, n_epochs=10, batch_size=64, lr=3e-4, anneal_lr=True,
-              lr_decay_steps=152 * 32 * 2048, clip=0.18, ent_coef=0.0, vf_coef=0.5,
-              max_grad_norm=0.5, norm_obs=True, norm_reward=True, hidden=(64, 64))
+              lr_decay_steps=76 * ROLLOUT, clip=0.18, ent_coef=0.0, vf_coef=0.5,
+              max_grad_norm=0.5, norm_obs=True, norm_reward=True, hidden=(64, 64),
+              log_std_bounds=(-5.0, -0.7))
+
+
+#: What lecture 04 trains live (its budget set by the notebook): 16 envs x 256 steps, minibatches
+#: of 512, lr 1e-3 annealed over 6M steps, gamma 0.99, no bound on sigma. It rises above the
+#: random policy within about 131k steps (fast mode) and walks after 1-2M, but its sigma
+#: collapses and it falls more often than :data:`CONFIG`'s walker (benchmarks/RESULTS.md).
+LECTURE_CONFIG = {**CONFIG, "n_envs": 16, "n_steps": 256, "batch_size": 512, "lr": 1e-3,
+                  "lr_decay_steps": 6_000_000, "gamma": 0.99, "log_std_bounds": None}
+
 
 def moving_average_max(returns: list[float], window: int = 100) -> float:
     """The paper's "max average reward": the best mean of ``window`` consecutive episodes."""
