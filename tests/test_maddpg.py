@@ -16,7 +16,8 @@ N, OBS, ACT = 3, 4, 2
 
 
 def np_mlp(net: M.AgentMLPs, i: int, x: np.ndarray, tanh_out: bool = False) -> np.ndarray:
-    """Agent i's MLP evaluated by hand in numpy from its stacked weights."""
+    """Agent i's MLP evaluated by hand in numpy from its stacked weights (the one MLP if shared)."""
+    i = 0 if net.shared else i
     Ws = [W.detach().double().numpy()[i] for W in net.weights]
     bs = [b.detach().double().numpy()[i, 0] for b in net.biases]
     for k, (W, b) in enumerate(zip(Ws, bs)):
@@ -44,45 +45,55 @@ def make_agents(centralized, seed=0, **cfg):
     return agents
 
 
-def critic_input_by_hand(s, a, i, centralized):
-    """Q_i's input for one transition: [s_1..s_N, a_1..a_N] (MADDPG) or [s_i, a_i] (independent)."""
-    return np.concatenate([s.reshape(-1), a.reshape(-1)]) if centralized else np.concatenate([s[i], a[i]])
+def critic_input_by_hand(s, a, i, centralized, own_first=False):
+    """Q_i's input for one transition: [s_1..s_N, a_1..a_N] (MADDPG), [s_i, a_i] (independent), or
+    agent i first, [s_i, s_-i, a_i, a_-i] (a critic shared by all agents)."""
+    if not centralized:
+        return np.concatenate([s[i], a[i]])
+    order = [i, *(j for j in range(len(s)) if j != i)] if own_first else list(range(len(s)))
+    return np.concatenate([s[order].reshape(-1), a[order].reshape(-1)])
 
 
-@pytest.mark.parametrize("centralized", [True, False])
-def test_critic_target_is_eq12_by_hand(centralized):
+# (centralized, shared_critic): MADDPG, independent DDPG, MADDPG with one critic for all agents
+MODES = [(True, False), (False, False), (True, True)]
+
+
+@pytest.mark.parametrize("centralized, shared_critic", MODES)
+def test_critic_target_is_eq12_by_hand(centralized, shared_critic):
     rng = np.random.default_rng(1)
-    agents, batch = make_agents(centralized), random_batch(rng)
+    agents, batch = make_agents(centralized, shared_critic=shared_critic), random_batch(rng)
     t = {k: torch.as_tensor(v) for k, v in batch.items()}
-    y = M.critic_targets(t, agents.actors_targ, agents.critics_targ, 0.9, centralized).numpy()
+    y = M.critic_targets(t, agents.actors_targ, agents.critics_targ, 0.9, centralized,
+                         shared_critic).numpy()
     assert y.shape == (N, 16)
     for b in range(16):
         s2 = batch["next_obs"][b].astype(float)
         a2 = np.stack([np_mlp(agents.actors_targ, j, s2[j], tanh_out=True) for j in range(N)])  # μ'_j(s'_j)
         for i in range(N):
-            q = np_mlp(agents.critics_targ, i, critic_input_by_hand(s2, a2, i, centralized))[0]
+            q = np_mlp(agents.critics_targ, i, critic_input_by_hand(s2, a2, i, centralized, shared_critic))[0]
             expected = batch["reward"][b, i] + 0.9 * (1 - batch["terminated"][b]) * q
             assert y[i, b] == pytest.approx(expected, abs=1e-5)
 
 
-@pytest.mark.parametrize("centralized", [True, False])
-def test_critic_and_actor_losses_by_hand(centralized):
+@pytest.mark.parametrize("centralized, shared_critic", MODES)
+def test_critic_and_actor_losses_by_hand(centralized, shared_critic):
     rng = np.random.default_rng(2)
-    agents, batch = make_agents(centralized), random_batch(rng)
+    agents, batch = make_agents(centralized, shared_critic=shared_critic), random_batch(rng)
     t = {k: torch.as_tensor(v) for k, v in batch.items()}
     y = torch.as_tensor(rng.normal(size=(N, 16)).astype(np.float32))
-    loss_q = M.critic_loss(agents.critics, t, y, centralized).item()
-    loss_mu = M.actor_losses(agents.actors, agents.critics, t, centralized).item()
+    loss_q = M.critic_loss(agents.critics, t, y, centralized, shared_critic).item()
+    loss_mu = M.actor_losses(agents.actors, agents.critics, t, centralized, own_first=shared_critic).item()
     want_q = want_mu = 0.0
     for i in range(N):
         q = np.array([np_mlp(agents.critics, i, critic_input_by_hand(batch["obs"][b], batch["action"][b],
-                                                                    i, centralized))[0] for b in range(16)])
+                                                                    i, centralized, shared_critic))[0]
+                      for b in range(16)])
         want_q += np.mean((y[i].numpy() - q) ** 2)                         # eq. (18)
         q_mu = []
         for b in range(16):                                                # eq. (17): a_i = μ_i(s_i),
             a = batch["action"][b].astype(float).copy()                    # the others from the buffer
             a[i] = np_mlp(agents.actors, i, batch["obs"][b, i], tanh_out=True)
-            x = critic_input_by_hand(batch["obs"][b], a, i, centralized)
+            x = critic_input_by_hand(batch["obs"][b], a, i, centralized, shared_critic)
             q_mu.append(np_mlp(agents.critics, i, x)[0])
         want_mu -= np.mean(q_mu)
     assert loss_q == pytest.approx(want_q, rel=1e-4)
@@ -157,6 +168,39 @@ def test_shared_actor_gradient_is_the_sum_of_every_agents_eq17_gradient():
     same = np.tile(rng.uniform(-1, 1, (1, OBS)).astype(np.float32), (N, 1))
     acts = agents.act(same)
     assert np.all(acts == acts[0])  # identical observations, identical actions
+
+
+def test_shared_critic_is_one_network_and_swapping_two_agents_swaps_their_q():
+    """One critic, agent i's view first: relabelling agents k and k+1 leaves the order of the others
+    unchanged for both of them, so it must swap Q_k and Q_k+1 exactly."""
+    agents = make_agents(True, shared_critic=True)
+    assert [tuple(W.shape)[0] for W in agents.critics.weights] == [1, 1, 1]
+    assert agents.critics.sizes[0] == N * (OBS + ACT)
+    rng = np.random.default_rng(9)
+    t = {k: torch.as_tensor(v) for k, v in random_batch(rng).items()}
+    q = agents.critics(M.critic_inputs(t["obs"], t["action"], True, own_first=True)).squeeze(-1)
+    for k in range(N - 1):
+        swap = list(range(N))
+        swap[k], swap[k + 1] = k + 1, k
+        q_sw = agents.critics(M.critic_inputs(t["obs"][:, swap], t["action"][:, swap], True,
+                                              own_first=True)).squeeze(-1)
+        torch.testing.assert_close(q_sw[[k, k + 1]], q[[k + 1, k]])
+    plain = M.critic_inputs(t["obs"], t["action"], True)          # the usual MADDPG input is
+    assert torch.equal(plain[0], plain[1])                        # the same for every critic
+    assert not torch.equal(M.critic_inputs(t["obs"], t["action"], True, own_first=True)[1], plain[1])
+    np.testing.assert_array_equal(M.own_first_order(3).numpy(), [[0, 1, 2], [1, 0, 2], [2, 0, 1]])
+
+
+def test_shared_critic_trains_position_control():
+    """The tiny instance of test_short_training_clearly_improves with one critic for both robots
+    (each robot has its own goal and reward: agent i first tells the critic whose Q it computes)."""
+    kw = dict(n_agents=2, collision_penalty=0.0, max_steps=25)
+    cfg = tiny_config(shared_critic=True)
+    torch.manual_seed(0)
+    before = M.evaluate(M.MADDPG(2, 2, 2, cfg), BatchedPositionControl(50, **kw), 50)
+    agents, _ = M.train(BatchedPositionControl(4, **kw), cfg, seed=0)
+    after = M.evaluate(agents, BatchedPositionControl(50, **kw), 50)
+    assert after["mean_goal_distance"] < 0.5 * before["mean_goal_distance"], (before, after)
 
 
 def tiny_config(**kw):
@@ -240,9 +284,10 @@ def test_independent_ddpg_critic_sees_only_own_obs_and_action():
     assert agents.critics.sizes[0] == 4 and np.isfinite(hist["critic_loss"][-1])
 
 
-@pytest.mark.parametrize("shared_actor", [False, True])
-def test_save_load_round_trip(tmp_path, shared_actor):
-    cfg = tiny_config(total_steps=600, learning_starts=200, shared_actor=shared_actor)
+@pytest.mark.parametrize("shared_actor, shared_critic", [(False, False), (True, False), (True, True)])
+def test_save_load_round_trip(tmp_path, shared_actor, shared_critic):
+    cfg = tiny_config(total_steps=600, learning_starts=200, shared_actor=shared_actor,
+                      shared_critic=shared_critic)
     agents, _ = M.train(BatchedPositionControl(4, observation="full", max_steps=15), cfg, seed=1)
     agents.save(tmp_path / "m.pt")
     back = M.MADDPG.load(tmp_path / "m.pt")
@@ -346,6 +391,10 @@ def test_bad_envs_and_configs():
         M.MADDPGConfig(centralized="yes")
     with pytest.raises(TypeError, match="shared_actor"):
         M.MADDPGConfig(shared_actor=1)
+    with pytest.raises(TypeError, match="shared_critic"):
+        M.MADDPGConfig(shared_critic="no")
+    with pytest.raises(ValueError, match="noise_steps"):
+        M.MADDPGConfig(noise_steps=0)
     with pytest.raises(ValueError, match="seed"):
         M.train(BatchedPositionControl(2), tiny_config(), seed=-1)
 
@@ -370,3 +419,27 @@ def test_a_metric_missing_in_some_episodes_is_nan_there():
     n = len(hist["episode"])
     assert n >= 12 and all(len(v) == n for v in hist.values())
     assert 0 < np.isnan(hist["bonus"]).sum() < n and np.nansum(hist["bonus"]) > 0
+
+
+def test_exploration_noise_decays_over_noise_steps_then_stays(monkeypatch):
+    cfg = M.MADDPGConfig(total_steps=1000, action_noise=0.6, noise_final=0.1, noise_steps=400)
+    sig = [M.exploration_sigma(cfg, t) for t in (0, 200, 400, 700, 1000)]
+    np.testing.assert_allclose(sig, [0.6, 0.35, 0.1, 0.1, 0.1])
+    whole = M.MADDPGConfig(total_steps=1000, action_noise=0.6, noise_final=0.1)  # None: the whole run
+    np.testing.assert_allclose([M.exploration_sigma(whole, t) for t in (0, 500, 1000)], [0.6, 0.35, 0.1])
+    # train draws its noise with this σ: record what act() is given after the warm-up
+    given = []
+    act = M.MADDPG.act
+
+    def spy(self, obs, explore=False, noise=None, rng=None):
+        if explore:
+            given.append(noise)
+        return act(self, obs, explore, noise, rng)
+
+    monkeypatch.setattr(M.MADDPG, "act", spy)
+    quiet = tiny_config(total_steps=800, learning_starts=400, action_noise=0.5, noise_final=0.0,
+                        noise_steps=600)
+    M.train(BatchedPositionControl(4, max_steps=15), quiet, seed=0)
+    steps = np.arange(400, 800, 4)                          # 4 copies: one act() per 4 transitions
+    np.testing.assert_allclose(given, [M.exploration_sigma(quiet, t) for t in steps])
+    assert given[0] == pytest.approx(0.5 * (1 - 400 / 600)) and given[-1] == 0.0

@@ -24,7 +24,10 @@ from the replay buffer ``D`` (eq. 16):
 choice for a swarm of identical robots, e.g. lecture 06's pursuers): execution stays
 decentralized (agent ``i`` still acts on its own ``s_i`` alone), and the actor's gradient is
 the sum of every agent's eq. (17) gradient, so each agent's experience trains the one
-policy. The critics stay one per agent.
+policy. ``shared_critic=True`` does the same for the critics: one ``Q_φ`` computes every
+``Q_i``, fed ``[s_i, s_-i, a_i, a_-i]`` (agent ``i`` first, :func:`critic_inputs`) so that it
+knows whose value it is; for identical agents that is exact (swapping two agents swaps their
+``Q_i``), and every agent's transition trains the one critic.
 
 The N actors (and the N critics) are stored as *one* stack of N independent
 MLPs (:class:`AgentMLPs`, weights of shape ``(N, in, out)``, evaluated with one
@@ -96,6 +99,7 @@ class MADDPGConfig:
     n_envs: int = 8                 # copies made when ``env`` is a callable (a batched env brings its own)
     centralized: bool = True        # True: MADDPG's Q_i(s, a_1..a_N); False: independent DDPG's Q_i(s_i, a_i)
     shared_actor: bool = False      # True: one actor μ_θ for all agents (a homogeneous swarm)
+    shared_critic: bool = False     # True: one critic Q_φ for all agents, fed agent i's view first
     gamma: float = 0.95             # discount γ, eq. (12)
     tau: float = 0.01               # soft-update rate τ, eqs. (8) and (15)
     batch_size: int = 256           # |B| of eqs. (17)–(18)
@@ -104,7 +108,8 @@ class MADDPGConfig:
     critic_lr: float = 1e-3         # β of eq. (14) (Adam)
     hidden: tuple[int, ...] = (64, 64)
     action_noise: float = 0.2       # σ of the Gaussian exploration noise added to μ_θi(s_i)
-    noise_final: float = 0.05       # σ decays linearly to this value over the training
+    noise_final: float = 0.05       # σ decays linearly to this value over the training ...
+    noise_steps: int | None = None  # ... i.e. over this many transitions (None: total_steps), then stays
     learning_starts: int = 2_000    # uniformly random actions and no updates before this many transitions
     action_reg: float = 1e-3        # weight of the actor's pre-tanh L2 penalty (see actor_losses)
     updates_per_step: int = 1       # gradient steps (of every agent) per step of all copies
@@ -116,11 +121,15 @@ class MADDPGConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
                 raise ValueError(f"MADDPGConfig.{name} must be a positive integer, got {v!r}")
+        if self.noise_steps is not None and (isinstance(self.noise_steps, bool) or not isinstance(
+                self.noise_steps, (int, np.integer)) or self.noise_steps < 1):
+            raise ValueError("MADDPGConfig.noise_steps must be a positive integer or None, "
+                             f"got {self.noise_steps!r}")
         if isinstance(self.learning_starts, bool) or not isinstance(self.learning_starts, (int, np.integer)) \
                 or self.learning_starts < 0:
             raise ValueError("MADDPGConfig.learning_starts must be an integer >= 0, "
                              f"got {self.learning_starts!r}")
-        for name in ("centralized", "shared_actor"):
+        for name in ("centralized", "shared_actor", "shared_critic"):
             if not isinstance(getattr(self, name), bool):
                 raise TypeError(f"MADDPGConfig.{name} must be True or False, got {getattr(self, name)!r}")
         if not 0 <= self.gamma < 1:
@@ -181,26 +190,40 @@ class AgentMLPs(nn.Module):
 # -- the pieces of the update (eqs. 12, 13, 17, 18) ----------------------------------------------
 
 
-def critic_inputs(s: torch.Tensor, a: torch.Tensor, centralized: bool) -> torch.Tensor:
+def critic_inputs(s: torch.Tensor, a: torch.Tensor, centralized: bool,
+                  own_first: bool = False) -> torch.Tensor:
     """What critic ``i`` sees, stacked over ``i``: ``(N, B, ·)``.
 
     ``s``: observations ``(B, N, obs_dim)``; ``a``: actions ``(B, N, act_dim)``, or
     ``(N, B, N, act_dim)`` when every critic ``i`` gets its own joint action
     (the actor update, where slot ``i`` holds ``μ_θi(s_i)``).
     Centralized: ``[s_1, ..., s_N, a_1, ..., a_N]`` for every ``i``; decentralized: ``[s_i, a_i]``.
+    ``own_first`` (for a critic shared by all agents) puts agent ``i`` first and the others
+    after it in their usual order: ``[s_i, s_-i, a_i, a_-i]``, so that one network can tell
+    whose value it is computing.
     """
     B, N = s.shape[:2]
     if a.dim() == 3:
         a = a.unsqueeze(0).expand(N, *a.shape)
-    if centralized:
+    if not centralized:
+        own = torch.arange(N)
+        return torch.cat([s.transpose(0, 1), a[own, :, own]], dim=-1)
+    if not own_first:
         joint_s = s.reshape(1, B, -1).expand(N, B, -1)
         return torch.cat([joint_s, a.reshape(N, B, -1)], dim=-1)
-    own = torch.arange(N)
-    return torch.cat([s.transpose(0, 1), a[own, :, own]], dim=-1)
+    order = own_first_order(N)                                           # row i: i, then the others
+    s_i = s[:, order].transpose(0, 1)                                    # (N, B, N, obs_dim)
+    a_i = torch.stack([a[i][:, order[i]] for i in range(N)])             # (N, B, N, act_dim)
+    return torch.cat([s_i.reshape(N, B, -1), a_i.reshape(N, B, -1)], dim=-1)
+
+
+def own_first_order(n_agents: int) -> torch.Tensor:
+    """``(N, N)`` agent indices: row ``i`` is ``[i, 0, .., i-1, i+1, .., N-1]``."""
+    return torch.tensor([[i, *(j for j in range(n_agents) if j != i)] for i in range(n_agents)])
 
 
 def critic_targets(batch: dict[str, torch.Tensor], actors_targ: nn.Module, critics_targ: nn.Module,
-                   gamma: float, centralized: bool) -> torch.Tensor:
+                   gamma: float, centralized: bool, own_first: bool = False) -> torch.Tensor:
     """Eq. (12): ``y_i = r_i + γ (1 - terminated) Q'_i(s', μ'_1(s'_1), ..., μ'_N(s'_N))``, ``(N, B)``.
 
     No gradient flows through ``y``. ``terminated`` zeroes the bootstrap only
@@ -209,24 +232,24 @@ def critic_targets(batch: dict[str, torch.Tensor], actors_targ: nn.Module, criti
     with torch.no_grad():
         s_next = batch["next_obs"]                                        # (B, N, obs_dim)
         a_next = actors_targ(s_next.transpose(0, 1)).transpose(0, 1)      # a'_j = μ'_j(s'_j)
-        q_next = critics_targ(critic_inputs(s_next, a_next, centralized)).squeeze(-1)
+        q_next = critics_targ(critic_inputs(s_next, a_next, centralized, own_first)).squeeze(-1)
         r = batch["reward"].T                                             # (N, B)
         return r + gamma * (1.0 - batch["terminated"])[None] * q_next
 
 
 def critic_loss(critics: nn.Module, batch: dict[str, torch.Tensor], y: torch.Tensor,
-                centralized: bool) -> torch.Tensor:
+                centralized: bool, own_first: bool = False) -> torch.Tensor:
     """Eqs. (13)/(18), summed over agents: ``Σ_i 1/|B| Σ_B (y_i - Q_i(s, a))²``.
 
-    The critics share no parameters, so the sum's gradient for ``φ_i`` is the
-    gradient of agent ``i``'s own loss.
+    Separate critics share no parameters, so the sum's gradient for ``φ_i`` is the
+    gradient of agent ``i``'s own loss; a shared critic gets the sum of all of them.
     """
-    q = critics(critic_inputs(batch["obs"], batch["action"], centralized)).squeeze(-1)
+    q = critics(critic_inputs(batch["obs"], batch["action"], centralized, own_first)).squeeze(-1)
     return ((y - q) ** 2).mean(dim=1).sum()
 
 
 def actor_losses(actors: nn.Module, critics: nn.Module, batch: dict[str, torch.Tensor],
-                 centralized: bool, action_reg: float = 0.0) -> torch.Tensor:
+                 centralized: bool, action_reg: float = 0.0, own_first: bool = False) -> torch.Tensor:
     """Eq. (17) as a loss, summed over agents: ``-Σ_i 1/|B| Σ_B Q_i(s, a_1, .., μ_θi(s_i), .., a_N)``.
 
     For critic ``i`` the joint action is the buffer's, except slot ``i``, which is
@@ -242,7 +265,7 @@ def actor_losses(actors: nn.Module, critics: nn.Module, batch: dict[str, torch.T
     mu = torch.tanh(pre)
     own = torch.eye(N, dtype=torch.bool)[:, None, :, None]                # slot i of critic i
     joint = torch.where(own, mu.transpose(0, 1).unsqueeze(0), a.unsqueeze(0))  # (N, B, N, act)
-    q = critics(critic_inputs(s, joint, centralized)).squeeze(-1)
+    q = critics(critic_inputs(s, joint, centralized, own_first)).squeeze(-1)
     return -q.mean(dim=1).sum() + action_reg * (pre ** 2).mean(dim=(1, 2)).sum()
 
 
@@ -266,9 +289,9 @@ class MADDPG:
         h = list(config.hidden)
         shared = config.shared_actor
         self.actors = AgentMLPs(n_agents, [obs_dim, *h, act_dim], out_act=torch.tanh, shared=shared)
-        self.critics = AgentMLPs(n_agents, [q_in, *h, 1])
+        self.critics = AgentMLPs(n_agents, [q_in, *h, 1], shared=config.shared_critic)
         self.actors_targ = AgentMLPs(n_agents, [obs_dim, *h, act_dim], out_act=torch.tanh, shared=shared)
-        self.critics_targ = AgentMLPs(n_agents, [q_in, *h, 1])
+        self.critics_targ = AgentMLPs(n_agents, [q_in, *h, 1], shared=config.shared_critic)
         self.actors_targ.load_state_dict(self.actors.state_dict())        # θ' = θ, φ' = φ at the start
         self.critics_targ.load_state_dict(self.critics.state_dict())
         self.actors_targ.requires_grad_(False)
@@ -313,12 +336,13 @@ class MADDPG:
         """One mini-batch update of every agent: critics (eqs. 12–14), actors (7, 17), targets (8, 15)."""
         c = self.config
         t = {k: torch.as_tensor(v) for k, v in batch.items()}
-        y = critic_targets(t, self.actors_targ, self.critics_targ, c.gamma, c.centralized)
-        loss_q = critic_loss(self.critics, t, y, c.centralized)
+        own = c.shared_critic                                          # agent i's view first
+        y = critic_targets(t, self.actors_targ, self.critics_targ, c.gamma, c.centralized, own)
+        loss_q = critic_loss(self.critics, t, y, c.centralized, own)
         self.critic_opt.zero_grad()
         loss_q.backward()
         self.critic_opt.step()
-        loss_mu = actor_losses(self.actors, self.critics, t, c.centralized, c.action_reg)
+        loss_mu = actor_losses(self.actors, self.critics, t, c.centralized, c.action_reg, own)
         self.actor_opt.zero_grad()
         loss_mu.backward()
         self.actor_opt.step()
@@ -519,9 +543,7 @@ def train(env, config: MADDPGConfig = MADDPGConfig(), seed: int = 0, progress: b
             if steps < c.learning_starts:                                   # warm-up: random actions
                 a = rng.uniform(-1.0, 1.0, (n_envs, N, act_dim)).astype(np.float32)
             else:                                                           # μ_θi(s_i) + noise
-                frac = min(1.0, steps / c.total_steps)
-                sigma = c.action_noise + frac * (c.noise_final - c.action_noise)
-                a = agents.act(obs, explore=True, noise=sigma, rng=rng)
+                a = agents.act(obs, explore=True, noise=exploration_sigma(c, steps), rng=rng)
             next_obs, r, term, trunc, infos = benv.step(a)
             done = np.asarray(term) | np.asarray(trunc)
             real_next = np.where(done[:, None, None], infos["final_obs"], next_obs) if done.any() \
@@ -569,6 +591,13 @@ def train(env, config: MADDPGConfig = MADDPGConfig(), seed: int = 0, progress: b
     if not len(history["agent_returns"]):
         history["agent_returns"] = np.zeros((0, N))
     return agents, history
+
+
+def exploration_sigma(config: MADDPGConfig, steps: int) -> float:
+    """σ of the exploration noise after ``steps`` transitions: linear from ``action_noise`` to
+    ``noise_final`` over ``noise_steps`` transitions (``total_steps`` if None), constant after."""
+    frac = min(1.0, steps / (config.noise_steps or config.total_steps))
+    return config.action_noise + frac * (config.noise_final - config.action_noise)
 
 
 def evaluate(agents: MADDPG, env, episodes: int = 100, seed: int = 10_000) -> dict:
