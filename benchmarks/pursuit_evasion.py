@@ -2,7 +2,8 @@
 
 Trains four pursuers with :func:`course_lib.pretrained.maddpg_pursuit.course_config`
 (the paper's Table 1 with the course's changes: one shared actor, learning rates 3e-4/1e-3,
-γ 0.95, τ 0.01, noise 0.6 → 0.1) on the arena's symmetries (``--no-augment`` to switch that
+γ 0.95, τ 0.01, noise 0.6 → 0.1 over the first 5/7 of the steps, mini-batches of 512) on the
+arena's symmetries (``--no-augment`` to switch that
 off; ``--table1`` for Table 1 exactly, without them; ``--episodes`` × 256 transitions) and
 reports, in one run:
 

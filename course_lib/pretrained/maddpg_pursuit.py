@@ -37,8 +37,10 @@ update per four transitions: with Table 1's networks that is already about the m
   eight times the data at no cost, exact because the simulator is equivariant;
 * learning rates 3e-4 (actor) and 1e-3 (critic) instead of 1e-4, γ = 0.95 and τ = 0.01
   (lecture 05's MADDPG defaults) instead of 0.99 and 0.1;
-* exploration noise σ from 0.6 down to 0.1 (the paper gives none; :data:`UNSTATED` has
-  our plain default 0.2 → 0.05).
+* exploration noise σ from 0.6 down to 0.1 over the first :data:`NOISE_DECAY` = 5/7 of the
+  transitions (250 of 350 episodes' worth), then constant (the paper gives none;
+  :data:`UNSTATED` has our plain default 0.2 → 0.05 over the whole run);
+* mini-batches of 512 transitions instead of 256.
 
 Measured on 2026-12-13, seed 0, 350 × 256 transitions, one update per four transitions,
 capture rate over training episodes 301–350 / deterministic evaluation on 100 starts
@@ -48,12 +50,14 @@ capture rate over training episodes 301–350 / deterministic evaluation on 100 
 * Table 1 with learning rates 1e-3: 38 % / 32 %;
 * lr 1e-3, γ 0.95, τ 0.01, one actor per pursuer (the previously shipped run): 30 % / 45 %;
 * plus the shared actor, noise 0.4 → 0.1, actor lr 3e-4: 72 % / 78 % (seed 1: 74 % / 86 %);
-* plus the symmetries: 82 % / 68 %; with noise 0.6 → 0.1, i.e. :func:`course_config`, the
-  shipped run: 84 % / 85 % (seed 1: 68 % / 97 %);
+* plus the symmetries: 82 % / 68 %; with noise 0.6 → 0.1: 84 % / 85 % (seed 1: 68 % / 97 %);
+* plus the noise reaching 0.1 after 5/7 of the transitions: 74 % / 90 % (seed 1: 86 % / 89 %);
+* plus mini-batches of 512, i.e. :func:`course_config`, the shipped run: 88 % / 92 %, with
+  ≥ 90 % first reached at episode 319 (seed 1: 96 % / 91 %, from episode 335);
 * pure pursuit gets 91 %, random pursuers 0 % on the same starts.
 
-The paper's "close to 100 % after 350 episodes" is not reached; the curves are still rising
-there (90 % by episodes 370–390 in three of the runs).
+Not kept: one critic shared by the pursuers (``shared_critic``), 72 % / 72 % (seed 1:
+76 % / 86 %) with the noise over the whole run, no better than separate critics.
 """
 
 from __future__ import annotations
@@ -74,7 +78,8 @@ PAPER_EPISODES = 350      # "after approximately 350 episodes ... just under 100
 TABLE1 = dict(gamma=0.99, tau=0.1, hidden=(256, 128), actor_lr=1e-4, critic_lr=1e-4, batch_size=256)
 UNSTATED = dict(n_envs=4, updates_per_step=1, learning_starts=2_000, action_noise=0.2, noise_final=0.05)
 COURSE = dict(actor_lr=3e-4, critic_lr=1e-3, gamma=0.95, tau=0.01, shared_actor=True, action_noise=0.6,
-              noise_final=0.1)
+              noise_final=0.1, batch_size=512)
+NOISE_DECAY = 5 / 7  # σ reaches noise_final after this share of the budget: 250 of 350 episodes' steps
 COURSE_AUGMENT = True  # train on the arena's 8 symmetries (pursuit_evasion.symmetry_augment)
 EVAL_SEED, EVAL_EPISODES = 50_000, 100
 
@@ -95,8 +100,10 @@ def paper_config(episodes: int = PAPER_EPISODES, **overrides):
 
 
 def course_config(episodes: int = PAPER_EPISODES, **overrides):
-    """:func:`paper_config` with the course's changes (:data:`COURSE`); what the lecture trains."""
-    return paper_config(episodes, **{**COURSE, **overrides})
+    """:func:`paper_config` with the course's changes (:data:`COURSE`, and the noise decaying over
+    the first :data:`NOISE_DECAY` of the transitions); what the lecture trains."""
+    noise_steps = max(1, round(int(episodes) * EPISODE_LENGTH * NOISE_DECAY))
+    return paper_config(episodes, **{**COURSE, "noise_steps": noise_steps, **overrides})
 
 
 def train_swarm(config, seed: int = 0, progress: bool = True, augment: bool = COURSE_AUGMENT,
