@@ -47,10 +47,11 @@ def evaluate_policy(act, episodes: int, seed: int) -> np.ndarray:
     return total
 
 
-def run_ours(steps: int, eval_every: int, episodes: int, seed: int, async_envs: bool) -> dict:
+def run_ours(steps: int, eval_every: int, episodes: int, seed: int, async_envs: bool,
+             compile_loss: bool = False) -> dict:
     rollout = ZOO["n_envs"] * ZOO["n_steps"]
     steps = -(-steps // rollout) * rollout  # whole rollouts, at least `steps` (as SB3's learn does)
-    cfg = ppo.PPOConfig(**ZOO, total_steps=steps, seed=seed, async_envs=async_envs)
+    cfg = ppo.PPOConfig(**ZOO, total_steps=steps, seed=seed, async_envs=async_envs, compile=compile_loss)
     marks, evals, eval_seconds = list(range(eval_every, steps + 1, eval_every)), {}, [0.0]
 
     def callback(history, agent):
@@ -64,7 +65,8 @@ def run_ours(steps: int, eval_every: int, episodes: int, seed: int, async_envs: 
     _, history = ppo.train(cfg, progress=True, callback=callback)
     train_seconds = time.perf_counter() - t0 - eval_seconds[0]
     return {"steps": history["steps"][-1], "seconds": train_seconds,
-            "fps": history["steps"][-1] / train_seconds, "eval": evals}
+            "fps": history["steps"][-1] / train_seconds, "eval": evals,
+            "rollout_fps": [round(f) for f in history["fps"]]}  # per update (the first compiles)
 
 
 def run_sb3(steps: int, eval_every: int, episodes: int, seed: int) -> dict:
@@ -119,6 +121,9 @@ def main() -> None:
     ap.add_argument("--sync", action="store_true",
                     help="step our environments in this process (default: ParallelVectorEnv "
                          "workers, both cores; the results are identical, only the speed differs)")
+    ap.add_argument("--compile", action="store_true",
+                    help="ours with PPOConfig(compile=True): the minibatch loss compiled by "
+                         "torch.compile (its compilation counts in our training time)")
     ap.add_argument("--only", choices=("ours", "sb3"),
                     help="run one side only (e.g. the long runs one after the other; the speed "
                          "ratio is only meaningful when both ran in the same call)")
@@ -126,7 +131,7 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(1)  # the same for both: small networks, one thread is fastest
     none = {"steps": 0, "seconds": float("nan"), "fps": float("nan"), "eval": {}}
-    ours = (run_ours(args.steps, args.eval_every, args.episodes, args.seed, not args.sync)
+    ours = (run_ours(args.steps, args.eval_every, args.episodes, args.seed, not args.sync, args.compile)
             if args.only in (None, "ours") else none)
     sb3 = (run_sb3(args.steps, args.eval_every, args.episodes, args.seed)
            if args.only in (None, "sb3") else none)
@@ -135,7 +140,8 @@ def main() -> None:
     print(f"\n{datetime.date.today()}  {platform.machine()}, {os.cpu_count()} CPUs, torch "
           f"{torch.__version__}, stable-baselines3 {stable_baselines3.__version__}")
     print(f"PPO on BipedalWalker-v3, rl-zoo hyperparameters, {args.steps:,} steps, seed {args.seed}; "
-          f"ours: {'SyncVectorEnv' if args.sync else 'ParallelVectorEnv (2 workers)'}, "
+          f"ours: {'SyncVectorEnv' if args.sync else 'ParallelVectorEnv (2 workers)'}"
+          f"{', compiled loss' if args.compile else ''}, "
           f"SB3: DummyVecEnv (rl-zoo's default), both one torch thread")
     print(f"  env steps per second: ours {ours['fps']:.0f}, SB3 {sb3['fps']:.0f}, "
           f"ratio {ours['fps'] / sb3['fps']:.2f}x (goal >= 1.5x)")

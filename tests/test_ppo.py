@@ -158,3 +158,70 @@ def test_training_can_continue_from_an_agent(pendulum_run, tmp_path):
     sd["state_dict"]["log_std"] = sd["state_dict"].pop("_log_std")  # a checkpoint of an older version
     torch.save(sd, tmp_path / "old.pt")
     np.testing.assert_array_equal(PPOAgent.load(tmp_path / "old.pt").act(np.zeros(3)), agent.act(np.zeros(3)))
+
+
+def test_diagnostics_are_those_of_the_minibatch_before_the_step():
+    torch.manual_seed(0)
+    net = ActorCritic(3, 2, hidden=(8, 8))
+    opt = torch.optim.Adam(net.parameters(), lr=1e-2)
+    obs, act = torch.randn(32, 3), torch.randn(32, 2)
+    old_logp = net.log_prob(obs, act).detach() + 0.3 * torch.randn(32)
+    adv, ret, old_v = torch.randn(32), torch.randn(32), torch.randn(32)
+    with torch.no_grad():
+        logp, v = net.log_prob(obs, act), net.value(obs)
+    ratio = (logp - old_logp).exp()
+    stats = ppo.ppo_minibatch_update(net, opt, obs, act, old_logp, adv, ret, old_v, 0.2, 0.5, 0.5, 0.01, 0.5)
+    assert set(stats) == set(ppo.DIAGNOSTICS)
+    adv_n = (adv - adv.mean()) / (adv.std() + 1e-8)
+    assert stats["policy_loss"] == pytest.approx(clipped_surrogate_loss(logp, old_logp, adv_n, 0.2).item(),
+                                                 rel=1e-5)
+    assert stats["value_loss"] == pytest.approx(clipped_value_loss(v, old_v, ret, 0.5).item(), rel=1e-5)
+    assert stats["approx_kl"] == pytest.approx(((ratio - 1) - (logp - old_logp)).mean().item(), rel=1e-5)
+    assert stats["clip_fraction"] == pytest.approx(((ratio - 1).abs() > 0.2).float().mean().item())
+    with torch.no_grad():
+        assert not torch.equal(net.log_prob(obs, act), logp)  # the step changed the policy
+
+
+@pytest.mark.parametrize("clip_value", [None, 0.2])
+def test_compiled_update_matches_the_eager_one(clip_value):
+    """PPOConfig(compile=True)'s update: the same maths as ppo_minibatch_update, to float rounding."""
+    torch.manual_seed(1)
+    nets = [ActorCritic(3, 2, hidden=(16, 16), log_std_bounds=(-3.0, -0.2)) for _ in range(2)]
+    nets[1].load_state_dict(nets[0].state_dict())
+    opts = [torch.optim.Adam(n.parameters(), lr=3e-3, eps=1e-5) for n in nets]
+    fns = [ppo.ppo_minibatch_update, ppo.compiled_minibatch_update()]
+    for _ in range(30):
+        obs, act = torch.randn(64, 3), torch.randn(64, 2)
+        args = (obs, act, torch.randn(64) - 2.0, torch.randn(64), torch.randn(64), torch.randn(64), 0.18,
+                clip_value, 0.5, 0.01, 0.5)
+        s0, s1 = (f(n, o, *args) for f, n, o in zip(fns, nets, opts))
+        for k in ppo.DIAGNOSTICS:
+            assert s1[k] == pytest.approx(s0[k], rel=1e-4, abs=1e-6), k
+    for (k, a), b in zip(nets[0].state_dict().items(), nets[1].state_dict().values()):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5, msg=k)
+    assert not torch.equal(nets[0].mu[0].weight, ActorCritic(3, 2, hidden=(16, 16)).mu[0].weight)
+
+
+def test_compiled_training_follows_the_eager_one():
+    cfg = dict(PENDULUM, total_steps=4096)
+    _, eager = train(PPOConfig(**cfg), progress=False)
+    _, comp = train(PPOConfig(**cfg, compile=True), progress=False)
+    np.testing.assert_allclose(comp["policy_loss"], eager["policy_loss"], rtol=1e-2, atol=1e-4)
+    np.testing.assert_allclose(comp["episode_return"], eager["episode_return"], rtol=1e-3)
+
+
+@pytest.mark.parametrize("max_norm", [0.05, 1e3])
+def test_clip_grad_norm_is_torchs_bit_for_bit(max_norm):
+    torch.manual_seed(2)
+    nets = [ActorCritic(5, 2, hidden=(16, 16)) for _ in range(2)]
+    nets[1].load_state_dict(nets[0].state_dict())
+    obs, act = torch.randn(40, 5), torch.randn(40, 2)
+    for n in nets:
+        (n.log_prob(obs, act).mean() + n.value(obs).pow(2).mean()).backward()
+    ours = ppo.clip_grad_norm(list(nets[0].parameters()), max_norm)
+    ref = torch.nn.utils.clip_grad_norm_(nets[1].parameters(), max_norm)
+    assert torch.equal(ours, ref)
+    for a, b in zip(nets[0].parameters(), nets[1].parameters()):
+        assert torch.equal(a.grad, b.grad)
+    norm = torch.linalg.vector_norm(torch.cat([p.grad.reshape(-1) for p in nets[0].parameters()]))
+    assert norm.item() == pytest.approx(min(max_norm, ref.item()), rel=1e-5)  # clipped only when above

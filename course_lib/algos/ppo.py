@@ -16,6 +16,14 @@ then ``n_epochs`` passes of minibatch gradient steps on ``−L^CLIP + c_v L^V �
 Around it the usual engineering that makes PPO work on a walker: running observation
 normalization, reward scaling by the running std of the discounted return, advantage
 normalization per minibatch, gradient-norm clipping and a linearly annealed learning rate.
+
+Speed: with rl-zoo's minibatches of 64, a rollout of 65,536 steps means 10,240 gradient steps
+on tiny tensors, where launching operations costs more than the arithmetic. Shuffled data is
+gathered once per epoch and sliced, the diagnostics come back in one ``tolist()``, and
+:func:`clip_grad_norm` skips ``torch.nn.utils.clip_grad_norm_``'s bookkeeping; none of that
+changes a bit of the result. ``PPOConfig(compile=True)`` also fuses the loss with
+``torch.compile`` (:func:`compiled_minibatch_update`), which changes the last bits of floating
+point (``benchmarks/RESULTS.md`` has the speeds).
 """
 
 from __future__ import annotations
@@ -61,6 +69,7 @@ class PPOConfig:
     log_std_init: float = 0.0
     log_std_bounds: tuple[float, float] | None = None  # keep log σ in [lo, hi] (None: free)
     async_envs: bool = False  # step the environments in worker processes (both cores)
+    compile: bool = False  # torch.compile the minibatch loss (faster updates; compiles at the start)
     env_kwargs: dict = field(default_factory=dict)
     seed: int = 0
 
@@ -212,14 +221,12 @@ def clipped_value_loss(values: torch.Tensor, old_values: torch.Tensor, returns: 
     return 0.5 * loss.mean()
 
 
-def ppo_minibatch_update(net: ActorCritic, optimizer: torch.optim.Optimizer, obs, act, old_log_prob,
-                         advantages, returns, old_values, clip: float, clip_value: float | None,
-                         vf_coef: float, ent_coef: float, max_grad_norm: float) -> dict:
-    """One gradient step of PPO on a minibatch; returns its diagnostics as floats.
+def ppo_loss(net: ActorCritic, obs, act, old_log_prob, advantages, returns, old_values, clip: float,
+             clip_value: float | None, vf_coef: float, ent_coef: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """The loss ``−L^CLIP + c_v L^V − c_e H`` of one minibatch (eqs. 27, 35 and the entropy bonus),
+    with the minibatch's advantages normalized to mean 0 and std 1.
 
-    Minimizes ``−L^CLIP + c_v L^V − c_e H`` (eqs. 27, 35 and the entropy bonus) with the
-    minibatch's advantages normalized to mean 0 and std 1, the gradient's norm clipped to
-    ``max_grad_norm``.
+    Returns ``(loss, diagnostics)``, the diagnostics a tensor in the order of :data:`DIAGNOSTICS`.
     """
     log_prob = net.log_prob(obs, act)
     adv = (advantages - advantages.mean()) / (advantages.std() + 1e-8)  # advantage normalization
@@ -227,17 +234,66 @@ def ppo_minibatch_update(net: ActorCritic, optimizer: torch.optim.Optimizer, obs
     value_loss = clipped_value_loss(net.value(obs), old_values, returns, clip_value)
     entropy = net.entropy()
     loss = policy_loss + vf_coef * value_loss - ent_coef * entropy
-    optimizer.zero_grad(set_to_none=True)
-    loss.backward()
-    nn.utils.clip_grad_norm_(net.parameters(), max_grad_norm)
-    optimizer.step()
     with torch.no_grad():
         log_ratio = log_prob - old_log_prob
         ratio = log_ratio.exp()
-        return {"policy_loss": policy_loss.item(), "value_loss": value_loss.item(),
-                "entropy": entropy.item(),
-                "approx_kl": ((ratio - 1) - log_ratio).mean().item(),  # a low-variance KL estimate
-                "clip_fraction": ((ratio - 1).abs() > clip).float().mean().item()}
+        approx_kl = ((ratio - 1) - log_ratio).mean()  # a low-variance KL estimate
+        clip_fraction = ((ratio - 1).abs() > clip).float().mean()
+        diagnostics = torch.stack([policy_loss, value_loss, entropy, approx_kl, clip_fraction])
+    return loss, diagnostics
+
+
+DIAGNOSTICS = ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction")
+
+
+def ppo_minibatch_update(net: ActorCritic, optimizer: torch.optim.Optimizer, obs, act, old_log_prob,
+                         advantages, returns, old_values, clip: float, clip_value: float | None,
+                         vf_coef: float, ent_coef: float, max_grad_norm: float) -> dict:
+    """One gradient step of PPO on a minibatch; returns its diagnostics as floats.
+
+    Minimizes :func:`ppo_loss` with the gradient's norm clipped to ``max_grad_norm``.
+    """
+    loss, diagnostics = ppo_loss(net, obs, act, old_log_prob, advantages, returns, old_values, clip,
+                                 clip_value, vf_coef, ent_coef)
+    return _gradient_step(net, optimizer, loss, diagnostics, max_grad_norm)
+
+
+def _gradient_step(net, optimizer, loss, diagnostics, max_grad_norm: float) -> dict:
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    clip_grad_norm(list(net.parameters()), max_grad_norm)
+    optimizer.step()
+    return dict(zip(DIAGNOSTICS, diagnostics.tolist()))
+
+
+def clip_grad_norm(params: list[torch.Tensor], max_norm: float) -> torch.Tensor:
+    """Scale the gradients so that their joint L2 norm is at most ``max_norm``; returns the norm.
+
+    The same operations as ``torch.nn.utils.clip_grad_norm_`` (bit for bit), without its
+    per-call bookkeeping, which costs more than the arithmetic on networks this small.
+    """
+    grads = [p.grad for p in params if p.grad is not None]
+    total = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads)))
+    torch._foreach_mul_(grads, (max_norm / (total + 1e-6)).clamp(max=1.0))
+    return total
+
+
+def compiled_minibatch_update() -> Callable:
+    """:func:`ppo_minibatch_update` with :func:`ppo_loss` compiled by ``torch.compile``.
+
+    The same maths, fused into a few kernels: the small networks' update is dominated by the
+    overhead of launching many tiny operations, which fusion removes. The first call compiles
+    (some seconds); the results differ from the eager ones only in the last bits of floating point.
+    """
+    loss_fn = torch.compile(ppo_loss, dynamic=False)
+
+    def update(net, optimizer, obs, act, old_log_prob, advantages, returns, old_values, clip,
+               clip_value, vf_coef, ent_coef, max_grad_norm):
+        loss, diagnostics = loss_fn(net, obs, act, old_log_prob, advantages, returns, old_values,
+                                    clip, clip_value, vf_coef, ent_coef)
+        return _gradient_step(net, optimizer, loss, diagnostics, max_grad_norm)
+
+    return update
 
 
 # ------------------------------------------------------------------------------------------
@@ -340,7 +396,7 @@ def train(config: PPOConfig, progress: bool = True,
     (same signature; exercise 4-3). ``init`` continues from a trained agent (its networks
     and observation statistics). Deterministic per seed on CPU.
     """
-    update_fn = update_fn or ppo_minibatch_update
+    update_fn = update_fn or (compiled_minibatch_update() if config.compile else ppo_minibatch_update)
     cfg = config
     torch.manual_seed(cfg.seed)
     rng = torch.Generator().manual_seed(cfg.seed)
@@ -438,12 +494,14 @@ def train(config: PPOConfig, progress: bool = True,
         b_ret, b_val = ret.reshape(-1), buf_val.reshape(-1)
         kls, clipfracs, pls, vls, ents = [], [], [], [], []
         for _epoch in range(cfg.n_epochs):
-            perm = torch.randperm(N * T, generator=rng)
+            perm = torch.randperm(N * T, generator=rng)  # shuffle once, then take consecutive slices
+            e_obs, e_act, e_logp, e_adv, e_ret, e_val = (x[perm] for x in (b_obs, b_act, b_logp, b_adv,
+                                                                           b_ret, b_val))
             for start in range(0, N * T, cfg.batch_size):
-                mb = perm[start:start + cfg.batch_size]
-                stats = update_fn(net, optim, b_obs[mb], b_act[mb], b_logp[mb], b_adv[mb],
-                                             b_ret[mb], b_val[mb], cfg.clip, cfg.clip_value,
-                                             cfg.vf_coef, cfg.ent_coef, cfg.max_grad_norm)
+                mb = slice(start, start + cfg.batch_size)
+                stats = update_fn(net, optim, e_obs[mb], e_act[mb], e_logp[mb], e_adv[mb],
+                                  e_ret[mb], e_val[mb], cfg.clip, cfg.clip_value,
+                                  cfg.vf_coef, cfg.ent_coef, cfg.max_grad_norm)
                 for lst, key in ((kls, "approx_kl"), (clipfracs, "clip_fraction"),
                                  (pls, "policy_loss"), (vls, "value_loss"), (ents, "entropy")):
                     lst.append(float((stats or {}).get(key, float("nan"))))
