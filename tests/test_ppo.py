@@ -225,3 +225,4 @@ def test_clip_grad_norm_is_torchs_bit_for_bit(max_norm):
         assert torch.equal(a.grad, b.grad)
     norm = torch.linalg.vector_norm(torch.cat([p.grad.reshape(-1) for p in nets[0].parameters()]))
     assert norm.item() == pytest.approx(min(max_norm, ref.item()), rel=1e-5)  # clipped only when above
+    assert ppo.clip_grad_norm(list(ActorCritic(5, 2).parameters()), max_norm).item() == 0.0  # no grads
