@@ -343,3 +343,44 @@ def test_a_time_factor_out_of_range_is_named():
 
     with pytest.raises(ValueError, match="time_factor must be a number from 1 to 10"):
         Exercise("X-1", "t", "f", (), time_factor=0.5)
+
+
+WHERE = PRIVATE.replace(
+    '''             (Case("doubles", _x, generic.call, _double),), hints=("twice", "x + x")),''',
+    '''             (Case("doubles", _x, generic.call, drive=_where),), hints=("twice", "x + x")),''',
+).replace("EXERCISES = (", '''def _where(inp, call):
+    import os
+    if call({"args": [3.0]}) == -1:
+        os._exit(1)  # the trusted side itself ends, as if the system had killed it for memory
+    return f"graded in process {os.getpid()}"
+
+
+EXERCISES = (''')
+
+
+def test_jobs_grade_in_worker_processes_and_a_lost_worker_costs_its_row_only(tmp_path):
+    """With ``--jobs 2`` the drives run in worker processes (not threads of the parent, where
+    they would take turns under the GIL); a worker that dies takes only its submission's row
+    with it, an error that says so, and the other worker grades the rest."""
+    assert WHERE != PRIVATE and "drive=_where" in WHERE
+    private = tmp_path / "private.py"
+    private.write_text(WHERE)
+    assignment = _assignment(tmp_path / "corridor.ipynb")
+    subs = tmp_path / "subs"
+    subs.mkdir()
+    for sid in ("a", "b", "c", "d"):
+        (subs / f"{sid}.ipynb").write_bytes(_submission(assignment, "return 2 * x", "return 1"))
+    (subs / "crash.ipynb").write_bytes(_submission(assignment, "return -1", "return 1"))
+    recs = grade(assignment, [subs], tmp_path / "out", tests=private, timeout=10.0, jobs=2)
+    assert sorted(recs) == ["a", "b", "c", "crash", "d"]
+    crash = recs["crash"]
+    assert crash["status"] == "error" and "grading process ended unexpectedly" in crash["reason"], crash
+    pids = set()
+    for sid in "abcd":
+        msg = recs[sid]["exercises"]["T-1"]["cases"][0][2]
+        assert msg.startswith("graded in process "), recs[sid]
+        pids.add(int(msg.split()[-1]))
+        assert recs[sid]["exercises"]["T-2"]["status"] == "passed", recs[sid]
+    assert os.getpid() not in pids
+    book = _rows(tmp_path / "out" / "gradebook.csv")
+    assert len(book) == 5

@@ -408,7 +408,8 @@ def grade(assignment_path: Path, submissions: Iterable[str | Path], out: Path, *
             sandbox = isolation.make_sandbox(isolation_mode, snapshot)
             run = Run(assignment, exercises, sandbox, cfg, references, runner_modules)
             try:
-                _grade_all(run, todo, done, store, jobs, progress, len(subs))
+                _grade_all(run, todo, done, store, jobs, progress, len(subs),
+                           {"tests": Path(tests) if tests else None})
             except KeyboardInterrupt:  # the finished students, exported as they are, then stop
                 records.apply_manual(done, entered, strict=False)
                 records.write_exports(store.out, assignment, done, entered)
@@ -424,23 +425,53 @@ def grade(assignment_path: Path, submissions: Iterable[str | Path], out: Path, *
 
 
 def _grade_all(run: Run, todo: list[Submission], done: dict, store: records.Store, jobs: int,
-               progress: bool, n_total: int) -> None:
-    """Grade ``todo`` with ``jobs`` worker threads; each finished record is saved at once."""
-    lock = threading.Lock()
-    queue = list(todo)
-    failures: list[BaseException] = []
+               progress: bool, n_total: int, spec: dict | None = None) -> None:
+    """Grade ``todo``; each finished record is saved at once, here, by the parent.
+
+    One job grades in a thread of this process. More jobs grade in as many worker processes
+    (:func:`_worker_main`): a drive case (5-2's MADDPG training, 4-3's PPO) runs Python on
+    the trusted side, and threads of one process would take turns under the GIL. A worker
+    takes the next submission from a queue and sends its record back; only this process
+    writes ``--out``.
+    """
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
         bar = tqdm(total=n_total, initial=n_total - len(todo), desc="grading", unit="student")
 
+    def finish(sub: Submission, rec: dict) -> None:
+        try:
+            store.save(rec)
+        except (OSError, ValueError, TypeError) as exc:  # this row, not the run
+            rec = _skeleton(run, sub)
+            rec.update(status="error", reason=_trim(f"the grader could not save this "
+                                                    f"student's result ({exc})", 300))
+            store.save(rec)
+        done[sub.student] = rec
+        if bar is not None:
+            bar.update(1)
+
+    try:
+        n = max(1, min(jobs, len(todo)))
+        if n == 1 or spec is None:
+            _grade_in_thread(run, todo, finish)
+        else:
+            _grade_in_processes(run, todo, finish, n, spec)
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+def _grade_in_thread(run: Run, todo: list[Submission], finish) -> None:
+    """One worker thread, so that Ctrl-C reaches this thread at once and stops the children."""
+    lock = threading.Lock()
+    failures: list[BaseException] = []
+
     def worker():
-        while not run.sandbox.stop.is_set():
-            with lock:
-                if not queue:
-                    return
-                sub = queue.pop(0)
+        for sub in todo:
+            if run.sandbox.stop.is_set():
+                return
             try:
                 rec = grade_submission(run, sub)
             except protocol.Interrupted:
@@ -452,33 +483,111 @@ def _grade_all(run: Run, todo: list[Submission], done: dict, store: records.Stor
             with lock:
                 if run.sandbox.stop.is_set():
                     return
-                try:
-                    store.save(rec)
-                except (OSError, ValueError, TypeError) as exc:  # this row, not the run
-                    rec = _skeleton(run, sub)
-                    rec.update(status="error", reason=_trim(f"the grader could not save this "
-                                                            f"student's result ({exc})", 300))
-                    store.save(rec)
-                done[sub.student] = rec
-                if bar is not None:
-                    bar.update(1)
+                finish(sub, rec)
 
-    threads = [threading.Thread(target=worker, daemon=True, name=f"grader-{k}")
-               for k in range(max(1, min(jobs, len(todo))))]
-    for t in threads:
-        t.start()
+    thread = threading.Thread(target=worker, daemon=True, name="grader")
+    thread.start()
     try:
-        while any(t.is_alive() for t in threads):
-            for t in threads:
-                t.join(0.1)
+        while thread.is_alive():
+            thread.join(0.1)
     except KeyboardInterrupt:
         run.sandbox.kill_all()
-        end = time.monotonic() + 1.5
-        for t in threads:
-            t.join(max(0.0, end - time.monotonic()))
+        thread.join(1.5)
         raise
-    finally:
-        if bar is not None:
-            bar.close()
     if failures:
         raise failures[0]
+
+
+# -- worker processes (--jobs 2 and more) ----------------------------------------------------------
+
+
+def _worker_main(spec: dict, tasks, results) -> None:
+    """A grading worker process: rebuilds the run (the definitions are imported again here,
+    the sandbox reuses the parent's snapshot), then grades submissions from ``tasks`` until it
+    gets ``None``, sending ``("start", k)`` and ``("record", k, record)`` to ``results``."""
+    import os
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's; it stops us
+    run = None
+
+    def stop(_signum, _frame):
+        if run is not None:
+            run.sandbox.kill_all()
+        os._exit(1)
+
+    signal.signal(signal.SIGTERM, stop)
+    try:
+        exercises = load_exercises(spec["tests"])
+        sandbox = isolation.Sandbox(spec["mode"], spec["snapshot"])
+        run = Run(spec["assignment"], exercises, sandbox, spec["cfg"], spec["references"],
+                  spec["runner_modules"])
+        while True:
+            item = tasks.get()
+            if item is None:
+                return
+            k, sub = item
+            results.put(("start", k))
+            results.put(("record", k, grade_submission(run, sub)))
+    except protocol.Interrupted:
+        return
+    except BaseException as exc:  # noqa: BLE001 - reported to the parent, which stops the run
+        results.put(("failed", f"{type(exc).__name__}: {exc}"))
+
+
+def _grade_in_processes(run: Run, todo: list[Submission], finish, n: int, spec: dict) -> None:
+    import multiprocessing
+    import queue as queue_module
+
+    ctx = multiprocessing.get_context("spawn")  # not fork: the parent may hold torch's threads
+    tasks, results = ctx.Queue(), ctx.Queue()
+    for k, sub in enumerate(todo):
+        tasks.put((k, sub))
+    for _ in range(n):
+        tasks.put(None)
+    spec = {**spec, "assignment": run.assignment, "cfg": run.cfg, "mode": run.sandbox.mode,
+            "snapshot": run.sandbox.snapshot, "references": run.references,
+            "runner_modules": run.runner_modules}
+    procs = [ctx.Process(target=_worker_main, args=(spec, tasks, results), daemon=True,
+                         name=f"grader-{j}") for j in range(n)]
+    for p in procs:
+        p.start()
+    started: set[int] = set()
+    finished: set[int] = set()
+
+    def stop_workers(grace: float) -> None:
+        for p in procs:
+            if p.is_alive():
+                p.terminate()  # its SIGTERM handler kills its sandbox children first
+        end = time.monotonic() + grace
+        for p in procs:
+            p.join(max(0.0, end - time.monotonic()))
+            if p.is_alive():
+                p.kill()
+
+    try:
+        while len(finished) < len(todo):
+            try:
+                msg = results.get(timeout=0.1)
+            except queue_module.Empty:
+                if not any(p.is_alive() for p in procs):
+                    break  # every worker ended; what is left is handled below
+                continue
+            if msg[0] == "start":
+                started.add(msg[1])
+            elif msg[0] == "record":
+                finished.add(msg[1])
+                finish(todo[msg[1]], msg[2])
+            else:
+                raise RuntimeError(f"a grading worker failed ({msg[1]})")
+    except BaseException:
+        stop_workers(1.5)
+        raise
+    for p in procs:
+        p.join(5)
+    for k in sorted(set(range(len(todo))) - finished):  # a worker died with it (or before it)
+        rec = _skeleton(run, todo[k])
+        rec.update(status="error", reason="the grader could not grade this submission (its "
+                   "grading process ended unexpectedly" + (")" if k in started else
+                                                           " before it started)"))
+        finish(todo[k], rec)
