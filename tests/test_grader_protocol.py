@@ -384,3 +384,28 @@ def test_jobs_grade_in_worker_processes_and_a_lost_worker_costs_its_row_only(tmp
     assert os.getpid() not in pids
     book = _rows(tmp_path / "out" / "gradebook.csv")
     assert len(book) == 5
+
+
+def test_one_call_of_a_drive_gets_the_plain_limit_not_the_multiple(tmp_path):
+    """``time_factor`` pays for a drive's own work; a student's call that never returns is
+    stopped after ``--timeout`` (3 s here), not after the exercise's 10 × 3 s."""
+    stuck_factor = PRIVATE.replace(
+        '''             (Case("a short corridor", _corridor(False), generic.call, drive=_drive),
+              Case("a long corridor", _corridor(True), generic.call, drive=_drive)),''',
+        '''             (Case("a short corridor", _corridor(False), generic.call, drive=_drive),),
+             time_factor=10.0,''')
+    assert stuck_factor != PRIVATE
+    private = tmp_path / "private.py"
+    private.write_text(stuck_factor)
+    assignment = _assignment(tmp_path / "corridor.ipynb")
+    subs = tmp_path / "subs"
+    subs.mkdir()
+    (subs / "stuck.ipynb").write_bytes(_submission(assignment, "return x + x",
+                                                   "while True:\n    pass"))
+    t0 = time.monotonic()
+    recs = grade(assignment, [subs], tmp_path / "out", tests=private, timeout=3.0, jobs=1)
+    took = time.monotonic() - t0
+    walk = recs["stuck"]["exercises"]["T-2"]
+    assert walk["status"] == "timed out" and walk["points"] == 0.0, walk
+    assert recs["stuck"]["exercises"]["T-1"]["status"] == "passed"
+    assert took < 25.0, f"grading took {took:.1f} s: the stuck call was given the whole 30 s"

@@ -18,7 +18,7 @@ student's code is not. For each submission the parent
    its loop here and calls the student's function as often as it needs;
 3. judges here, with the reference solution, what came back. Each exercise has its own
    time limit (``--timeout``, times the exercise's ``time_factor``), over all its calls and
-   the drive's own work; an exercise
+   the drive's own work, and no single call of a drive takes longer than ``--timeout``; an exercise
    that overruns, crashes the child or breaks the protocol costs that exercise only, and a
    fresh child carries on with the next one. Calling the course's own implementation of
    the exercise scores 0 for it, with the feedback "calls the course's own implementation
@@ -281,10 +281,15 @@ def _grade_exercise(run: Run, child, g, exercise: core.Exercise, cases, ex_rec: 
         inputs = _inputs(exercise, case, run.cfg.salt)
         spec = core.runner_spec(case.run)
 
-        def call(args, _spec=spec):
-            if time.monotonic() >= deadline:
+        def call(args, _spec=spec, _drive=case.drive is not None):
+            now = time.monotonic()
+            if now >= deadline:
                 raise protocol.ChildTimeout("the exercise's time limit is used up")
-            reply = child.call(_spec, exercise.function, args, deadline, exercise.references)
+            # a drive's time_factor pays for its own work here (a training); one call of the
+            # student's function still gets at most the plain limit, so an endless loop in it
+            # costs that, not the whole multiple
+            until = min(deadline, now + run.cfg.timeout) if _drive else deadline
+            reply = child.call(_spec, exercise.function, args, until, exercise.references)
             status = reply["status"]
             if status == "ok":
                 return reply.get("value")
