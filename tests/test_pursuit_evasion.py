@@ -360,7 +360,8 @@ def test_square_symmetries_are_the_eight_orthogonal_maps_of_the_square():
 
 @pytest.mark.parametrize("g", range(8))
 @pytest.mark.parametrize("kwargs", [{}, {"teammates": "position", "reward": "area"},
-                                    {"reward": "distance+area", "base_controller": "pure_pursuit"}])
+                                    {"reward": "distance+area", "base_controller": "pure_pursuit"},
+                                    {"base_controller": "voronoi"}])
 def test_the_simulator_is_equivariant_under_every_symmetry(g, kwargs):
     """Start a second env in the mapped state and feed it the mapped actions (turns reversed by a
     reflection): for 80 steps its observations are the mapped observations of the first and its
@@ -614,6 +615,28 @@ def test_with_pure_pursuit_as_base_controller_a_zero_action_is_pure_pursuit():
         based.step({a: np.array([a_val]) for a in based.agents})
         np.testing.assert_allclose(based.omega, np.clip(u + 2 * a_val, -1, 1))
         assert np.all(np.sign(based.omega) == a_val)
+
+
+def test_with_the_voronoi_heuristic_as_base_controller_a_zero_action_is_that_heuristic():
+    """base_controller="voronoi": a zero correction drives exactly the episode of
+    voronoi_pursuit_policy (a second implementation: the policy's own per-pursuer loop), and
+    ω = ω_max · clip(u_v + 2a, −1, 1) for a correction a."""
+    from course_lib.envs.pursuit_evasion import voronoi_pursuit_policy, voronoi_turns
+
+    plain, based = PursuitEvasionEnv(), PursuitEvasionEnv(base_controller="voronoi")
+    plain.reset(seed=5)
+    based.reset(seed=5)
+    while plain.agents:
+        plain.step(voronoi_pursuit_policy(plain, None))
+        based.step({a: np.zeros(1) for a in based.agents})
+        np.testing.assert_array_equal(based.pursuers, plain.pursuers)
+        np.testing.assert_array_equal(based.evader, plain.evader)
+    assert plain.captured and based.captured and plain.t == based.t
+    for a_val in (-0.3, 1.0):
+        based.reset(seed=6)
+        u = voronoi_turns(based)
+        based.step({a: np.array([a_val]) for a in based.agents})
+        np.testing.assert_allclose(based.omega, np.clip(u + 2 * a_val, -1, 1) * based.omega_max)
 
 
 def test_pursuit_turns_point_at_the_evader():

@@ -23,7 +23,10 @@ pursuit (residual reinforcement learning): pursuer ``i`` turns at
 ``ω_i = ω_max · clip(u_i + 2 a_i, −1, 1)`` with ``u_i`` pure pursuit's command
 (:func:`pursuit_turns`, computed from the pursuer's own position and heading and the evader's
 position, all in its observation). ``a_i = 0`` is pure pursuit; ``a_i = ±1`` turns fully either
-way whatever pure pursuit wants, so every turn rate stays reachable.
+way whatever pure pursuit wants, so every turn rate stays reachable. ``base_controller="voronoi"``
+corrects the cooperative Voronoi heuristic (:func:`voronoi_turns`, the command of
+:func:`voronoi_pursuit_policy`) the same way; that base uses every pursuer's position, which
+the observation does not hold.
 
 ## Observation space (per pursuer, the paper's section 3)
 ``Box(float32)`` of size ``8 + (N + 1 − 2) = N + 7`` (11 for 4 pursuers), for pursuer ``i``:
@@ -139,7 +142,7 @@ from pettingzoo import ParallelEnv
 
 VELOCITY_OBS = ("xy", "speed-turn")
 TEAMMATES = ("distance", "position")
-BASE_CONTROLLERS = (None, "pure_pursuit")
+BASE_CONTROLLERS = (None, "pure_pursuit", "voronoi")
 REWARDS = ("distance", "area", "distance+area")
 EVADER_STRATEGIES = ("voronoi", "static")
 WALL = -1  # edge label of the arena's walls in voronoi_cell
@@ -503,6 +506,8 @@ class PursuitEvasionEnv(ParallelEnv):
         if self.base_controller == "pure_pursuit":  # the action corrects the pure-pursuit turn
             u = np.clip(pursuit_turns(self.pursuers, self.evader[:2], self.dt, self.omega_max) + 2.0 * u,
                         -1.0, 1.0)
+        elif self.base_controller == "voronoi":  # ... or the Voronoi heuristic's turn
+            u = np.clip(voronoi_turns(self) + 2.0 * u, -1.0, 1.0)
         omega = u * self.omega_max
         h = self.dt / self.substeps
         # the evader picks its heading once per step (Voronoi cells of the current positions)
@@ -768,14 +773,20 @@ def voronoi_pursuit_policy(env: PursuitEvasionEnv, obs: dict, rng: np.random.Gen
     ``∂A_e/∂x_i ∝ −(m_i − x_i)``); the others, and any pursuer closer than ``near`` m, head for
     the evader. It needs every pursuer's position (the evader's cell), which the paper's
     observation does not give: a hand-made reference for what cooperation can buy."""
+    u = voronoi_turns(env, near)
+    return {a: np.array([u[i]], dtype=np.float32) for i, a in enumerate(env.possible_agents)
+            if a in env.agents}
+
+
+def voronoi_turns(env: PursuitEvasionEnv, near: float = 4.0) -> np.ndarray:
+    """The turn commands ``(N,)`` in [−1, 1] of :func:`voronoi_pursuit_policy`, for every pursuer."""
     verts, labels = env._cell_now()
-    out = {}
-    for i, a in enumerate(env.possible_agents):
-        if a in env.agents:
-            _, m = shared_edge(verts, labels, i)
-            close = np.linalg.norm(env.pursuers[i, :2] - env.evader[:2]) < near
-            out[a] = _turn_toward(env, i, env.evader[:2] if m is None or close else m)
-    return out
+    u = np.empty(env.n_pursuers)
+    for i in range(env.n_pursuers):
+        _, m = shared_edge(verts, labels, i)
+        close = np.linalg.norm(env.pursuers[i, :2] - env.evader[:2]) < near
+        u[i] = _turn_toward(env, i, env.evader[:2] if m is None or close else m)[0]
+    return u
 
 
 def largest_angular_gap(pursuers_xy: np.ndarray, evader_xy: np.ndarray) -> float:

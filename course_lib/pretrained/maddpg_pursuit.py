@@ -289,14 +289,18 @@ def compare(agents, episodes: int = EVAL_EPISODES, seed: int = EVAL_SEED,
 
     from course_lib.envs.pursuit_evasion import area_over_time, run_episodes
 
-    env = make_env(getattr(agents, "env_kwargs", PAPER_ENV))
-    teams = {"maddpg": policy_of(agents)}
+    kwargs = dict(getattr(agents, "env_kwargs", PAPER_ENV))
+    env = make_env(kwargs)
+    # the hand-made teams command the turn itself, so they run without a base controller (whose
+    # correction the swarm's actions are); reset(seed) gives both envs the same starts
+    plain = make_env({k: v for k, v in kwargs.items() if k != "base_controller"})
+    teams = {"maddpg": (env, policy_of(agents))}
     if frozen:
-        teams["maddpg_frozen"] = policy_of(agents, teammates="frozen")
-    teams.update({name: baseline_policy(name) for name in baselines})
+        teams["maddpg_frozen"] = (env, policy_of(agents, teammates="frozen"))
+    teams.update({name: (plain, baseline_policy(name)) for name in baselines})
     out = {}
-    for name, pol in teams.items():
-        r = run_episodes(env, pol, episodes, seed)
+    for name, (team_env, pol) in teams.items():
+        r = run_episodes(team_env, pol, episodes, seed)
         caught = r["captured"] > 0
         out[f"{name}_capture_rate"] = r["capture_rate"]
         out[f"{name}_mean_capture_steps"] = r["mean_capture_steps"]
