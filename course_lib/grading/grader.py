@@ -575,9 +575,12 @@ def _grade_in_processes(run: Run, todo: list[Submission], finish, n: int, spec: 
             try:
                 msg = results.get(timeout=0.1)
             except queue_module.Empty:
-                if not any(p.is_alive() for p in procs):
-                    break  # every worker ended; what is left is handled below
-                continue
+                if any(p.is_alive() for p in procs):
+                    continue
+                try:  # every worker ended: what the last ones sent may still be in the pipe
+                    msg = results.get(timeout=1.0)
+                except queue_module.Empty:
+                    break  # what is left is handled below
             if msg[0] == "start":
                 started.add(msg[1])
             elif msg[0] == "record":
