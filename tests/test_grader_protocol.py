@@ -388,7 +388,7 @@ def test_jobs_grade_in_worker_processes_and_a_lost_worker_costs_its_row_only(tmp
 
 def test_one_call_of_a_drive_gets_the_plain_limit_not_the_multiple(tmp_path):
     """``time_factor`` pays for a drive's own work; a student's call that never returns is
-    stopped after ``--timeout`` (3 s here), not after the exercise's 10 × 3 s."""
+    stopped after ``--timeout`` (5 s here), not after the exercise's 10 × 5 s."""
     stuck_factor = PRIVATE.replace(
         '''             (Case("a short corridor", _corridor(False), generic.call, drive=_drive),
               Case("a long corridor", _corridor(True), generic.call, drive=_drive)),''',
@@ -403,9 +403,10 @@ def test_one_call_of_a_drive_gets_the_plain_limit_not_the_multiple(tmp_path):
     (subs / "stuck.ipynb").write_bytes(_submission(assignment, "return x + x",
                                                    "while True:\n    pass"))
     t0 = time.monotonic()
-    recs = grade(assignment, [subs], tmp_path / "out", tests=private, timeout=3.0, jobs=1)
+    recs = grade(assignment, [subs], tmp_path / "out", tests=private, timeout=5.0, jobs=1)
     took = time.monotonic() - t0
     walk = recs["stuck"]["exercises"]["T-2"]
     assert walk["status"] == "timed out" and walk["points"] == 0.0, walk
     assert recs["stuck"]["exercises"]["T-1"]["status"] == "passed"
-    assert took < 25.0, f"grading took {took:.1f} s: the stuck call was given the whole 30 s"
+    # about 15 s on a quiet machine (the snapshot, the probe, the child, 5 s of the loop)
+    assert took < 40.0, f"grading took {took:.1f} s: the stuck call was given the whole 50 s"
