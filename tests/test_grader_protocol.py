@@ -315,22 +315,29 @@ def test_written_answers_are_listed_graded_by_hand_and_exported(drive_run, tmp_p
     assert any(r["student"] == "slow" and r["points"] == "2" for r in _rows(out / "manual.csv"))
 
 
-def test_an_exercise_with_a_time_factor_gets_that_many_limits(tmp_path):
-    """The slow student above times out in 3 s; the same walk on the short corridor alone, with
-    ``time_factor=6`` (18 s), finishes and passes (at most 9 steps of 1 s)."""
-    short_only = PRIVATE.replace(
+def _short_corridor_setup(tmp_path, factor: float, student: str, policy: str):
+    """The private tests with T-2 on the short corridor alone and ``time_factor=factor``, and
+    one submission (``student``, whose T-2 policy is ``policy``): (assignment, private, subs)."""
+    variant = PRIVATE.replace(
         '''             (Case("a short corridor", _corridor(False), generic.call, drive=_drive),
               Case("a long corridor", _corridor(True), generic.call, drive=_drive)),''',
-        '''             (Case("a short corridor", _corridor(False), generic.call, drive=_drive),),
-             time_factor=6.0,''')
-    assert short_only != PRIVATE
+        f'''             (Case("a short corridor", _corridor(False), generic.call, drive=_drive),),
+             time_factor={factor!r},''')
+    assert variant != PRIVATE
     private = tmp_path / "private.py"
-    private.write_text(short_only)
+    private.write_text(variant)
     assignment = _assignment(tmp_path / "corridor.ipynb")
     subs = tmp_path / "subs"
     subs.mkdir()
-    (subs / "slow.ipynb").write_bytes(_submission(assignment, "return x + x",
-                                                  "import time\ntime.sleep(1.0)\nreturn 1"))
+    (subs / f"{student}.ipynb").write_bytes(_submission(assignment, "return x + x", policy))
+    return assignment, private, subs
+
+
+def test_an_exercise_with_a_time_factor_gets_that_many_limits(tmp_path):
+    """The slow student above times out in 3 s; the same walk on the short corridor alone, with
+    ``time_factor=6`` (18 s), finishes and passes (at most 9 steps of 1 s)."""
+    assignment, private, subs = _short_corridor_setup(tmp_path, 6.0, "slow",
+                                                      "import time\ntime.sleep(1.0)\nreturn 1")
     t0 = time.monotonic()
     recs = grade(assignment, [subs], tmp_path / "out", tests=private, timeout=3.0, jobs=1)
     walk = recs["slow"]["exercises"]["T-2"]
@@ -389,19 +396,7 @@ def test_jobs_grade_in_worker_processes_and_a_lost_worker_costs_its_row_only(tmp
 def test_one_call_of_a_drive_gets_the_plain_limit_not_the_multiple(tmp_path):
     """``time_factor`` pays for a drive's own work; a student's call that never returns is
     stopped after ``--timeout`` (5 s here), not after the exercise's 10 × 5 s."""
-    stuck_factor = PRIVATE.replace(
-        '''             (Case("a short corridor", _corridor(False), generic.call, drive=_drive),
-              Case("a long corridor", _corridor(True), generic.call, drive=_drive)),''',
-        '''             (Case("a short corridor", _corridor(False), generic.call, drive=_drive),),
-             time_factor=10.0,''')
-    assert stuck_factor != PRIVATE
-    private = tmp_path / "private.py"
-    private.write_text(stuck_factor)
-    assignment = _assignment(tmp_path / "corridor.ipynb")
-    subs = tmp_path / "subs"
-    subs.mkdir()
-    (subs / "stuck.ipynb").write_bytes(_submission(assignment, "return x + x",
-                                                   "while True:\n    pass"))
+    assignment, private, subs = _short_corridor_setup(tmp_path, 10.0, "stuck", "while True:\n    pass")
     t0 = time.monotonic()
     recs = grade(assignment, [subs], tmp_path / "out", tests=private, timeout=5.0, jobs=1)
     took = time.monotonic() - t0
