@@ -512,8 +512,14 @@ def _worker_main(spec: dict, tasks, results) -> None:
     gets ``None``, sending ``("start", k)`` and ``("record", k, record)`` to ``results``."""
     import os
     import signal
+    import sys
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's; it stops us
+    # one core per worker: a drive's torch (4-3's PPO) would otherwise start a thread per core
+    # in every worker, and N workers' spinning OpenMP threads beside the children slowed
+    # lecture 04's class from 324 s to 725 s, its 4-3 trainings past their limit
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        os.environ[var] = "1"
     run = None
 
     def stop(_signum, _frame):
@@ -524,6 +530,8 @@ def _worker_main(spec: dict, tasks, results) -> None:
     signal.signal(signal.SIGTERM, stop)
     try:
         exercises = load_exercises(spec["tests"])
+        if "torch" in sys.modules:
+            sys.modules["torch"].set_num_threads(1)
         sandbox = isolation.Sandbox(spec["mode"], spec["snapshot"])
         run = Run(spec["assignment"], exercises, sandbox, spec["cfg"], spec["references"],
                   spec["runner_modules"])
@@ -538,6 +546,28 @@ def _worker_main(spec: dict, tasks, results) -> None:
         return
     except BaseException as exc:  # noqa: BLE001 - reported to the parent, which stops the run
         results.put(("failed", f"{type(exc).__name__}: {exc}"))
+
+
+def _start_without_main(procs) -> None:
+    """Start spawned workers without importing the parent's ``__main__`` in them: they need
+    nothing from it, and a script that calls :func:`grade` without an
+    ``if __name__ == "__main__"`` guard would otherwise run again in every worker (and fail).
+    Spawning reads ``__main__``'s ``__spec__`` and ``__file__`` only while it starts a process."""
+    import sys
+
+    main = sys.modules.get("__main__")
+    saved = {k: main.__dict__[k] for k in ("__spec__", "__file__") if main is not None
+             and k in main.__dict__}
+    try:
+        if main is not None:
+            main.__dict__.pop("__file__", None)
+            main.__dict__["__spec__"] = None
+        for p in procs:
+            p.start()
+    finally:
+        if main is not None:
+            main.__dict__.pop("__spec__", None)
+            main.__dict__.update(saved)
 
 
 def _grade_in_processes(run: Run, todo: list[Submission], finish, n: int, spec: dict) -> None:
@@ -555,8 +585,7 @@ def _grade_in_processes(run: Run, todo: list[Submission], finish, n: int, spec: 
             "runner_modules": run.runner_modules}
     procs = [ctx.Process(target=_worker_main, args=(spec, tasks, results), daemon=True,
                          name=f"grader-{j}") for j in range(n)]
-    for p in procs:
-        p.start()
+    _start_without_main(procs)
     started: set[int] = set()
     finished: set[int] = set()
 
