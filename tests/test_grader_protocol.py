@@ -357,9 +357,11 @@ WHERE = PRIVATE.replace(
     '''             (Case("doubles", _x, generic.call, drive=_where),), hints=("twice", "x + x")),''',
 ).replace("EXERCISES = (", '''def _where(inp, call):
     import os
+
+    import torch
     if call({"args": [3.0]}) == -1:
         os._exit(1)  # the trusted side itself ends, as if the system had killed it for memory
-    return f"graded in process {os.getpid()}"
+    return f"{torch.get_num_threads()} torch threads, graded in process {os.getpid()}"
 
 
 EXERCISES = (''')
@@ -385,7 +387,9 @@ def test_jobs_grade_in_worker_processes_and_a_lost_worker_costs_its_row_only(tmp
     pids = set()
     for sid in "abcd":
         msg = recs[sid]["exercises"]["T-1"]["cases"][0][2]
-        assert msg.startswith("graded in process "), recs[sid]
+        # one thread per worker: torch's default (one per core) in each of N workers slowed a
+        # drive's PPO past its limit
+        assert msg.startswith("1 torch threads, graded in process "), recs[sid]
         pids.add(int(msg.split()[-1]))
         assert recs[sid]["exercises"]["T-2"]["status"] == "passed", recs[sid]
     assert os.getpid() not in pids
@@ -405,3 +409,31 @@ def test_one_call_of_a_drive_gets_the_plain_limit_not_the_multiple(tmp_path):
     assert recs["stuck"]["exercises"]["T-1"]["status"] == "passed"
     # about 15 s on a quiet machine (the snapshot, the probe, the child, 5 s of the loop)
     assert took < 40.0, f"grading took {took:.1f} s: the stuck call was given the whole 50 s"
+
+
+def test_jobs_from_a_script_without_a_main_guard(tmp_path):
+    """An instructor's script that calls grade(jobs=2) at its top level (no ``if __name__ ==
+    "__main__"``) grades: the spawned workers do not run the script again."""
+    import subprocess
+    import sys
+
+    private = tmp_path / "private.py"
+    private.write_text(PRIVATE)
+    assignment = _assignment(tmp_path / "corridor.ipynb")
+    subs = tmp_path / "subs"
+    subs.mkdir()
+    for sid in ("a", "b"):
+        (subs / f"{sid}.ipynb").write_bytes(_submission(assignment, "return 2 * x", "return 1"))
+    script = tmp_path / "grade_my_class.py"
+    script.write_text(
+        "from course_lib.grading.grader import grade\n"
+        f"recs = grade({str(assignment)!r}, [{str(subs)!r}], {str(tmp_path / 'out')!r}, "
+        f"tests={str(private)!r}, timeout=10.0, jobs=2, progress=False, "
+        f"isolation_mode={ISOLATION!r})\n"
+        "print('SCORES', sorted((k, r['score']) for k, r in recs.items()))\n")
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    done = subprocess.run([sys.executable, str(script)], env=env, capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "SCORES [('a', 5.0), ('b', 5.0)]" in done.stdout, (done.stdout, done.stderr[-3000:])
+    assert done.stdout.count("SCORES") == 1  # the script ran once, not again in the workers
