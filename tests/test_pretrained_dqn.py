@@ -89,14 +89,22 @@ def test_the_study_record_was_made_by_todays_code_and_holds_the_lectures_finding
     dqn_, no_replay, no_target, double = (per_seed[n] for n in R.STUDY_VARIANTS)
     # the notebook's findings (section 5): no target network diverges on every seed ...
     assert (no_target["predicted"] > 1e8).all() and (no_target["final"] < 15).all()
-    # ... replay buys faster, steadier learning on every seed ...
-    assert (dqn_["area"] > no_replay["area"]).all() and dqn_["area"].mean() > 1.5 * no_replay["area"].mean()
-    # ... every network that learned predicts more than 1/(1 - gamma), and Double DQN (target synced
-    # every 32 updates) does not reduce the measured overestimation on these seeds
+    # ... with and without replay every seed reaches 475 at some evaluation, and neither is ahead on
+    # every seed (the lecture says five seeds do not separate them) ...
+    reached = {n: [max(r["curve"]["mean_return"]) >= 475 for r in rs] for n, rs in runs.items()}
+    assert all(reached["DQN"]) and all(reached["no replay"])
+    assert 0 < (dqn_["area"] > no_replay["area"]).sum() < len(dqn_["area"])
+    # ... every DQN and Double DQN network predicts more than 1/(1 - gamma); Double DQN (target synced
+    # every 32 updates) overestimates less on most seeds, and in the median ...
     q_max = 1 / (1 - R.CARTPOLE.gamma)
     assert (dqn_["predicted"] > q_max).all() and (double["predicted"] > q_max).all()
-    bias = {n: np.median(v["predicted"] - v["obtained"]) for n, v in per_seed.items()}
-    assert bias["Double DQN"] >= bias["DQN"]
+    bias = {n: v["predicted"] - v["obtained"] for n, v in per_seed.items()}
+    assert np.median(bias["Double DQN"]) < np.median(bias["DQN"])
+    assert (bias["Double DQN"] < bias["DQN"]).sum() > len(bias["DQN"]) / 2
+    # ... and every run whose final policy failed overestimates more than every run that still balances
+    for v, b in ((dqn_, bias["DQN"]), (double, bias["Double DQN"])):
+        failed = v["final"] < 475
+        assert failed.any() and (~failed).any() and b[failed].min() > b[~failed].max()
 
 
 def test_shipped_needs_checkpoint_and_record(tmp_path):
