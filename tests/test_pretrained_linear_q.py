@@ -18,7 +18,7 @@ def test_the_shipped_weights_reproduce_their_recorded_evaluation():
     assert rec["config"] == lq.CONFIG                       # made by today's recipe
     # issue 21: the greedy policy's mean over 100 episodes reaches gym's "solved" -110
     assert rec["eval_mean_return"] >= lq.SOLVED and len(rec["eval_returns"]) == 100
-    assert rec["training_cpu_seconds"] <= 60                # issue 21: training within a minute
+    assert rec["training_cpu_seconds"] <= 60 and rec["training_seconds"] <= 60   # issue 21: within a minute
     w, features = lq.load()
     n = 20
     got = evaluate_greedy(w, features, n, rec["eval_seed"])
