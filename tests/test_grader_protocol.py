@@ -437,3 +437,73 @@ def test_jobs_from_a_script_without_a_main_guard(tmp_path):
     assert done.returncode == 0, done.stderr[-3000:]
     assert "SCORES [('a', 5.0), ('b', 5.0)]" in done.stdout, (done.stdout, done.stderr[-3000:])
     assert done.stdout.count("SCORES") == 1  # the script ran once, not again in the workers
+
+
+def _descendants(pid: int) -> set[int]:
+    """Every live process below ``pid`` (from /proc), zombies left out."""
+    parent_of = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                stat = (d / "stat").read_text()
+            except OSError:
+                continue
+            fields = stat[stat.rindex(")") + 2:].split()
+            if fields[0] != "Z":
+                parent_of[int(d.name)] = int(fields[1])
+    out, frontier = set(), {pid}
+    while frontier:
+        frontier = {p for p, pp in parent_of.items() if pp in frontier} - out
+        out |= frontier
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat[stat.rindex(")") + 2:].split()[0] != "Z"
+
+
+def test_workers_and_their_sandboxes_end_when_the_grader_is_killed_outright(tmp_path):
+    """SIGKILL gives the parent no chance to stop its workers; each worker notices that its
+    parent is gone, kills its sandboxed children and exits, instead of grading on as an orphan."""
+    import signal
+    import subprocess
+    import sys
+
+    assignment, private, subs = _short_corridor_setup(tmp_path, 1.0, "stuck", "while True:\n    pass")
+    (subs / "stuck2.ipynb").write_bytes((subs / "stuck.ipynb").read_bytes())
+    script = tmp_path / "grade_and_wait.py"
+    script.write_text(
+        "from course_lib.grading.grader import grade\n"
+        "if __name__ == '__main__':\n"
+        f"    grade({str(assignment)!r}, [{str(subs)!r}], {str(tmp_path / 'out')!r}, tests={str(private)!r}, "
+        f"timeout=120.0, jobs=2, progress=False, isolation_mode={ISOLATION!r})\n")
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    proc = subprocess.Popen([sys.executable, str(script)], env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    try:
+        below: set[int] = set()
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:  # two workers, each with a student's child spinning
+            below = _descendants(proc.pid)
+            if len(below) >= 4:
+                time.sleep(2.0)
+                below = _descendants(proc.pid)
+                break
+            time.sleep(0.5)
+        assert len(below) >= 4, f"the workers and their children never started: {below}"
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and any(_alive(p) for p in below):
+            time.sleep(0.25)
+        left = sorted(p for p in below if _alive(p))
+        for p in left:  # do not leave them spinning if the test fails
+            os.kill(p, signal.SIGKILL)
+        assert not left, f"processes still running 20 s after the grader was killed: {left}"
+    finally:
+        if proc.poll() is None:
+            proc.kill()

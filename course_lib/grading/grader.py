@@ -37,6 +37,7 @@ from __future__ import annotations
 import datetime
 import hashlib
 import importlib.util
+import os
 import tempfile
 import threading
 import time
@@ -510,7 +511,6 @@ def _worker_main(spec: dict, tasks, results) -> None:
     """A grading worker process: rebuilds the run (the definitions are imported again here,
     the sandbox reuses the parent's snapshot), then grades submissions from ``tasks`` until it
     gets ``None``, sending ``("start", k)`` and ``("record", k, record)`` to ``results``."""
-    import os
     import signal
     import sys
 
@@ -528,6 +528,14 @@ def _worker_main(spec: dict, tasks, results) -> None:
         os._exit(1)
 
     signal.signal(signal.SIGTERM, stop)
+
+    def orphaned() -> None:  # the parent was killed outright (SIGKILL, OOM): no one will stop us
+        while os.getppid() == spec["parent"]:
+            time.sleep(0.5)
+        stop(None, None)
+
+    if spec.get("parent") is not None:
+        threading.Thread(target=orphaned, daemon=True, name="orphan-watch").start()
     try:
         exercises = load_exercises(spec["tests"])
         if "torch" in sys.modules:
@@ -580,8 +588,8 @@ def _grade_in_processes(run: Run, todo: list[Submission], finish, n: int, spec: 
         tasks.put((k, sub))
     for _ in range(n):
         tasks.put(None)
-    spec = {**spec, "assignment": run.assignment, "cfg": run.cfg, "mode": run.sandbox.mode,
-            "snapshot": run.sandbox.snapshot, "references": run.references,
+    spec = {**spec, "parent": os.getpid(), "assignment": run.assignment, "cfg": run.cfg,
+            "mode": run.sandbox.mode, "snapshot": run.sandbox.snapshot, "references": run.references,
             "runner_modules": run.runner_modules}
     procs = [ctx.Process(target=_worker_main, args=(spec, tasks, results), daemon=True,
                          name=f"grader-{j}") for j in range(n)]
