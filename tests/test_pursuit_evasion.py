@@ -279,6 +279,9 @@ def test_infos_report_the_evaders_cell_area():
     ({"render_mode": "human"}, "render_mode"), ({"pursuer_radius": 30}, "too large"),
     ({"speed_ratio": True}, "speed_ratio"), ({"teammates": "angles"}, "teammates"),
     ({"reward": "time"}, "reward"), ({"base_controller": "pid"}, "base_controller"),
+    ({"base_controller": "voronoi", "correction_scale": 0}, "correction_scale"),
+    ({"base_controller": "voronoi", "correction_scale": float("inf")}, "correction_scale"),
+    ({"correction_scale": 0.5}, "only applies with a base_controller"),
 ])
 def test_bad_options_are_named(kwargs, fragment):
     with pytest.raises(ValueError, match=fragment):
@@ -637,6 +640,21 @@ def test_with_the_voronoi_heuristic_as_base_controller_a_zero_action_is_that_heu
         u = voronoi_turns(based)
         based.step({a: np.array([a_val]) for a in based.agents})
         np.testing.assert_allclose(based.omega, np.clip(u + 2 * a_val, -1, 1) * based.omega_max)
+
+
+@pytest.mark.parametrize("base", ["voronoi", "pure_pursuit"])
+def test_correction_scale_sets_how_far_the_action_moves_the_base_turn(base):
+    """ω = ω_max · clip(u + c a, −1, 1) with c = correction_scale: with c = 0.5 a full correction
+    moves the base's turn by half the range, and a zero correction is still the base."""
+    from course_lib.envs.pursuit_evasion import pursuit_turns, voronoi_turns
+
+    env = PursuitEvasionEnv(base_controller=base, correction_scale=0.5, pursuer_max_turn=0.8)
+    for a_val in (-1.0, 0.0, 0.4):
+        env.reset(seed=9)
+        u = voronoi_turns(env) if base == "voronoi" else \
+            pursuit_turns(env.pursuers, env.evader, env.dt, env.omega_max)
+        env.step({a: np.array([a_val]) for a in env.agents})
+        np.testing.assert_allclose(env.omega, np.clip(u + 0.5 * a_val, -1, 1) * 0.8)
 
 
 def test_pursuit_turns_point_at_the_evader():

@@ -26,7 +26,10 @@ position, all in its observation). ``a_i = 0`` is pure pursuit; ``a_i = ±1`` tu
 way whatever pure pursuit wants, so every turn rate stays reachable. ``base_controller="voronoi"``
 corrects the cooperative Voronoi heuristic (:func:`voronoi_turns`, the command of
 :func:`voronoi_pursuit_policy`) the same way; that base uses every pursuer's position, which
-the observation does not hold.
+the observation does not hold. ``correction_scale`` (default 2) replaces the factor 2: with
+``correction_scale=c`` the turn is ``ω_max · clip(u_i + c a_i, −1, 1)``, so a smaller ``c`` keeps
+the learned policy closer to its base (below 2, not every turn rate is reachable any more). It
+is an error without a base controller.
 
 ## Observation space (per pursuer, the paper's section 3)
 ``Box(float32)`` of size ``8 + (N + 1 − 2) = N + 7`` (11 for 4 pursuers), for pursuer ``i``:
@@ -366,7 +369,7 @@ class PursuitEvasionEnv(ParallelEnv):
                  pursuer_radius: float = 1.0, evader_radius: float = 1.0, dt: float = 1.0,
                  substeps: int = 4, velocity_obs: str = "xy", evader_strategy: str = "voronoi",
                  render_size: int = 320, teammates: str = "distance", reward: str = "distance",
-                 base_controller: str | None = None):
+                 base_controller: str | None = None, correction_scale: float = 2.0):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"PursuitEvasionEnv: unknown render_mode {render_mode!r}; choose one of "
                              f"{self.metadata['render_modes']} or None")
@@ -381,6 +384,10 @@ class PursuitEvasionEnv(ParallelEnv):
                              f"got {base_controller!r}")
         if reward not in REWARDS:
             raise ValueError(f"PursuitEvasionEnv: option reward must be one of {REWARDS}, got {reward!r}")
+        self.correction_scale = _positive("correction_scale", correction_scale)
+        if base_controller is None and self.correction_scale != 2.0:
+            raise ValueError("PursuitEvasionEnv: option correction_scale only applies with a base_controller "
+                             f"(got correction_scale={correction_scale!r} and base_controller=None)")
         if evader_strategy not in EVADER_STRATEGIES:
             raise ValueError(f"PursuitEvasionEnv: option evader_strategy must be one of "
                              f"{EVADER_STRATEGIES}, got {evader_strategy!r}")
@@ -504,10 +511,10 @@ class PursuitEvasionEnv(ParallelEnv):
             raise RuntimeError("PursuitEvasionEnv.step: the episode is over; call reset() first")
         u = self._check_actions(actions)
         if self.base_controller == "pure_pursuit":  # the action corrects the pure-pursuit turn
-            u = np.clip(pursuit_turns(self.pursuers, self.evader[:2], self.dt, self.omega_max) + 2.0 * u,
-                        -1.0, 1.0)
+            u = np.clip(pursuit_turns(self.pursuers, self.evader[:2], self.dt, self.omega_max)
+                        + self.correction_scale * u, -1.0, 1.0)
         elif self.base_controller == "voronoi":  # ... or the Voronoi heuristic's turn
-            u = np.clip(voronoi_turns(self) + 2.0 * u, -1.0, 1.0)
+            u = np.clip(voronoi_turns(self) + self.correction_scale * u, -1.0, 1.0)
         omega = u * self.omega_max
         h = self.dt / self.substeps
         # the evader picks its heading once per step (Voronoi cells of the current positions)
