@@ -185,3 +185,15 @@ def test_frozen_teammates_show_the_start_and_change_nothing_for_a_policy_that_ig
     np.testing.assert_array_equal(seen["closest"], frozen["closest"])
     with pytest.raises(ValueError, match="seen"):
         mp.policy_of(agents, teammates="hidden")
+
+
+def test_compare_runs_the_hand_made_teams_without_the_swarms_base_controller_options():
+    """A residual swarm's env options (base controller, correction scale) are the swarm's; the
+    hand-made teams command the turn themselves, on the same starts as in an env without them."""
+    residual = mp.initial_actors(mp.course_config(1), seed=0,
+                                 env={"base_controller": "voronoi", "correction_scale": 0.5})
+    plain = mp.initial_actors(mp.course_config(1), seed=0, env={})
+    got = mp.compare(residual, 2, 123, baselines=("pure_pursuit",), frozen=False)
+    ref = mp.compare(plain, 2, 123, baselines=("pure_pursuit",), frozen=False)
+    assert got["pure_pursuit_steps"] == ref["pure_pursuit_steps"]
+    assert got["pure_pursuit_capture_rate"] == ref["pure_pursuit_capture_rate"]

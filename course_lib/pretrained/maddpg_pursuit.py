@@ -293,7 +293,7 @@ def compare(agents, episodes: int = EVAL_EPISODES, seed: int = EVAL_SEED,
     env = make_env(kwargs)
     # the hand-made teams command the turn itself, so they run without a base controller (whose
     # correction the swarm's actions are); reset(seed) gives both envs the same starts
-    plain = make_env({k: v for k, v in kwargs.items() if k != "base_controller"})
+    plain = make_env({k: v for k, v in kwargs.items() if k not in ("base_controller", "correction_scale")})
     teams = {"maddpg": (env, policy_of(agents))}
     if frozen:
         teams["maddpg_frozen"] = (env, policy_of(agents, teammates="frozen"))
