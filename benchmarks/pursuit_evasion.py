@@ -21,8 +21,11 @@ to switch that off; ``--table1`` for Table 1 exactly, in the paper's env, withou
 
 ``--set key=value`` overrides a field of the MADDPG configuration (e.g. ``--set actor_lr=1e-3``),
 ``--env key=value`` an option of the env (e.g. ``--env reward='distance'``).
-``--save-checkpoint`` writes the actors and the record as the shipped checkpoint
-(``course_lib/pretrained/maddpg_pursuit.{pt,json}``, the same as ``rlcourse train maddpg-pursuit``).
+``--residual`` trains lecture 06's residual swarm instead
+(:mod:`course_lib.pretrained.maddpg_pursuit_residual`: a correction of the Voronoi heuristic, the
+area reward). ``--save-checkpoint`` writes the actors and the record as the shipped checkpoint
+(``course_lib/pretrained/maddpg_pursuit.{pt,json}``, the same as ``rlcourse train maddpg-pursuit``;
+with ``--residual`` ``maddpg_pursuit_residual.{pt,json}``).
 """
 
 from __future__ import annotations
@@ -39,6 +42,7 @@ import time
 import torch
 
 from course_lib.pretrained import maddpg_pursuit as mp
+from course_lib.pretrained import maddpg_pursuit_residual as mpr
 
 
 def _pairs(items):
@@ -54,7 +58,8 @@ def _pairs(items):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--episodes", type=int, default=mp.PAPER_EPISODES)
+    ap.add_argument("--episodes", type=int, default=None,
+                    help="budget in episodes of 256 transitions (default: the recipe's)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--eval-episodes", type=int, default=mp.EVAL_EPISODES)
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
@@ -62,11 +67,20 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default=None)
     ap.add_argument("--table1", action="store_true", help="Table 1 exactly, paper's env")
     ap.add_argument("--no-augment", action="store_true", help="no symmetry augmentation")
+    ap.add_argument("--residual", action="store_true",
+                    help="the residual swarm's recipe (maddpg_pursuit_residual), not the swarm from scratch")
     ap.add_argument("--save-checkpoint", action="store_true")
     args = ap.parse_args(argv)
+    if args.residual and args.table1:
+        ap.error("--residual and --table1 are two different recipes; choose one")
     overrides = _pairs(args.set)
-    env = {**(mp.PAPER_ENV if args.table1 else mp.COURSE_ENV), **_pairs(args.env)}
-    cfg = (mp.paper_config if args.table1 else mp.course_config)(args.episodes, **overrides)
+    base_env = mp.PAPER_ENV if args.table1 else mpr.RESIDUAL_ENV if args.residual else mp.COURSE_ENV
+    env = {**base_env, **_pairs(args.env)}
+    make_config = (mp.paper_config if args.table1 else mpr.residual_config if args.residual
+                   else mp.course_config)
+    if args.episodes is None:
+        args.episodes = mpr.EPISODES if args.residual else mp.PAPER_EPISODES
+    cfg = make_config(args.episodes, **overrides)
     print(f"{datetime.datetime.now():%Y-%m-%d %H:%M}  {platform.machine()}  torch {torch.__version__}  "
           f"load average {os.getloadavg()[0]:.1f}")
     print(cfg, "env:", env)
@@ -104,9 +118,10 @@ def main(argv=None) -> int:
             json.dump({**record, "capture_curve": mp.capture_curve(history).tolist(),
                        "capture_time_curve": mp.capture_time_curve(history).tolist()}, f, indent=1)
     if args.save_checkpoint:
-        mp.save_actors(agents, mp.CHECKPOINT)
-        mp.RECORD.write_text(json.dumps(record, indent=1))
-        print(f"wrote {mp.CHECKPOINT} and {mp.RECORD}")
+        where = mpr if args.residual else mp
+        mp.save_actors(agents, where.CHECKPOINT)
+        where.RECORD.write_text(json.dumps(record, indent=1))
+        print(f"wrote {where.CHECKPOINT} and {where.RECORD}")
     return 0
 
 

@@ -12,6 +12,11 @@ import torch
 from course_lib.envs.pursuit_evasion import PursuitEvasionEnv, pure_pursuit_policy, run_episodes
 from course_lib.pretrained import RECIPES
 from course_lib.pretrained import maddpg_pursuit as mp
+from course_lib.pretrained import maddpg_pursuit_residual as mpr
+
+# the two shipped swarms: (module, its checkpoint's recipe config, its env options)
+SHIPPED = {"from scratch": (mp, mp.course_config, mp.COURSE_ENV),
+           "residual": (mpr, mpr.residual_config, mpr.RESIDUAL_ENV)}
 
 
 def test_recipe_is_registered_and_the_default_config_is_table_1():
@@ -26,6 +31,7 @@ def test_recipe_is_registered_and_the_default_config_is_table_1():
 
 def test_tuning_and_evaluation_starts_do_not_overlap():
     assert mp.TUNE_SEED + 10_000 < mp.EVAL_SEED  # tuning used at most the first few hundred tuning starts
+    assert mp.EVAL_SEED + 10_000 < mpr.FRESH_SEED  # the residual swarm's fresh starts are new
 
 
 def test_capture_curve_and_first_episode():
@@ -36,27 +42,30 @@ def test_capture_curve_and_first_episode():
     assert mp.first_episode_reaching({"captured": np.zeros(80)}, 0.9, 50) is None
 
 
-def test_shipped_actors_reproduce_their_recorded_episodes():
+@pytest.mark.parametrize("swarm", SHIPPED)
+def test_shipped_actors_reproduce_their_recorded_episodes(swarm):
+    module, _, _ = SHIPPED[swarm]
     torch.set_num_threads(1)
-    rec = json.loads(mp.RECORD.read_text())
+    rec = json.loads(module.RECORD.read_text())
     for key in ("command", "seed", "config", "env", "training_minutes", "training_episodes", "transitions",
                 "first_episode_capture_rate_90", "eval_seed", "eval_episodes"):
         assert key in rec
-    agents = mp.load_actors()
+    agents = module.load_actors()
     assert agents.env_kwargs == rec["env"]
     n = 8
     got = run_episodes(mp.make_env(agents.env_kwargs), mp.policy_of(agents), n, rec["eval_seed"])
     assert got["captured"].tolist() == rec["maddpg_captured"][:n]
     assert got["steps"].tolist() == rec["maddpg_steps"][:n]
-    pp = run_episodes(mp.make_env(agents.env_kwargs), pure_pursuit_policy, n, rec["eval_seed"])
+    pp = run_episodes(mp.make_env(), pure_pursuit_policy, n, rec["eval_seed"])
     assert pp["steps"].tolist() == rec["pure_pursuit_steps"][:n]  # the baseline really ran on these starts
 
 
-def test_the_record_compares_every_team_on_the_reserved_evaluation_starts():
+@pytest.mark.parametrize("swarm", SHIPPED)
+def test_the_record_compares_every_team_on_the_reserved_evaluation_starts(swarm):
     """The record's comparison (what lecture 06 reports against pure pursuit) is on the reserved
     evaluation starts, never used to choose anything, and its summary figures are those of its
     per-episode lists."""
-    rec = json.loads(mp.RECORD.read_text())
+    rec = json.loads(SHIPPED[swarm][0].RECORD.read_text())
     assert rec["eval_seed"] == mp.EVAL_SEED and rec["eval_episodes"] >= 200
     for team in ("maddpg", "maddpg_frozen", *mp.BASELINES):
         steps, caught = np.array(rec[f"{team}_steps"]), np.array(rec[f"{team}_captured"]) > 0
@@ -70,23 +79,29 @@ def test_the_record_compares_every_team_on_the_reserved_evaluation_starts():
     assert rec["random_capture_rate"] < rec["pure_pursuit_capture_rate"]
 
 
-def test_the_shipped_record_was_made_by_todays_recipe():
-    """The record's configuration and env are course_config() and COURSE_ENV with the symmetries: a
-    change to the recipe without retraining the shipped actors fails here."""
-    rec = json.loads(mp.RECORD.read_text())
-    cfg = {k: (list(v) if isinstance(v, tuple) else v) for k, v in mp.course_config().__dict__.items()}
-    assert rec["config"] == cfg and rec["env"] == mp.COURSE_ENV
+@pytest.mark.parametrize("swarm", SHIPPED)
+def test_the_shipped_record_was_made_by_todays_recipe(swarm):
+    """The record's configuration and env are the recipe's (course_config() and COURSE_ENV, or
+    residual_config() and RESIDUAL_ENV) with the symmetries: a change to the recipe without
+    retraining the shipped actors fails here."""
+    module, make_config, env = SHIPPED[swarm]
+    rec = json.loads(module.RECORD.read_text())
+    cfg = {k: (list(v) if isinstance(v, tuple) else v) for k, v in make_config().__dict__.items()}
+    assert rec["config"] == cfg and rec["env"] == env
     assert rec["augment"] is mp.COURSE_AUGMENT and rec["seed"] == 0
-    assert mp.load_actors().config.shared_actor == cfg["shared_actor"]
+    assert module.load_actors().config.shared_actor == cfg["shared_actor"]
 
 
-def test_the_recipe_and_the_benchmark_write_the_record_the_lecture_reads(tmp_path):
-    """`rlcourse train maddpg-pursuit` (here 4 episodes, 3 evaluation starts) writes actors that load
-    and a record with every field lecture 06 and the tests above read, like the shipped one."""
+@pytest.mark.parametrize("swarm", SHIPPED)
+def test_the_recipe_and_the_benchmark_write_the_record_the_lecture_reads(tmp_path, swarm):
+    """`rlcourse train maddpg-pursuit[-residual]` (here 4 episodes, 3 evaluation starts) writes
+    actors that load and a record with every field lecture 06 and the tests above read, like the
+    shipped one."""
+    module, make_config, env = SHIPPED[swarm]
     torch.set_num_threads(1)
-    assert mp.train(seed=0, out_dir=tmp_path, progress=False, episodes=4, eval_episodes=3) == 0
-    rec = json.loads((tmp_path / mp.RECORD.name).read_text())
-    shipped = json.loads(mp.RECORD.read_text())
+    assert module.train(seed=0, out_dir=tmp_path, progress=False, episodes=4, eval_episodes=3) == 0
+    rec = json.loads((tmp_path / module.RECORD.name).read_text())
+    shipped = json.loads(module.RECORD.read_text())
     needed = {"command", "seed", "config", "env", "augment", "training_minutes", "training_episodes",
               "transitions", "capture_rate_at_episode_350", "capture_steps_at_episode_350",
               "first_episode_capture_rate_90", "date", "machine", "eval_episodes", "eval_seed"}
@@ -95,25 +110,38 @@ def test_the_recipe_and_the_benchmark_write_the_record_the_lecture_reads(tmp_pat
                                            "mean_steps", "mean_area", "median_gap_deg", "surrounded")}
     assert needed <= set(rec) and needed <= set(shipped)
     assert 0 < rec["transitions"] <= 4 * 256 and rec["training_episodes"] >= 1
-    assert len(rec["maddpg_captured"]) == 3 and rec["augment"] is True and rec["env"] == mp.COURSE_ENV
-    agents = mp.load_actors(tmp_path / mp.CHECKPOINT.name)
-    assert agents.config.shared_actor and agents.n_agents == 4 and agents.env_kwargs == mp.COURSE_ENV
+    assert len(rec["maddpg_captured"]) == 3 and rec["augment"] is True and rec["env"] == env
+    assert rec["command"] == f"rlcourse train {module.NAME} --seed 0"
+    assert rec["config"]["gamma"] == make_config().gamma
+    if module is mpr:  # the residual recipe's record evaluates on fresh starts too, like the shipped one
+        for r in (rec, shipped):
+            fresh = r["fresh_starts"]
+            assert fresh["seed"] == mpr.FRESH_SEED and len(fresh["maddpg_captured"]) == fresh["episodes"]
+            assert {k.removeprefix("maddpg_") for k in needed if k.startswith("maddpg_")} <= \
+                {k.removeprefix("maddpg_") for k in fresh if k.startswith("maddpg_")}
+        assert rec["fresh_starts"]["episodes"] == 3
+    agents = module.load_actors(tmp_path / module.CHECKPOINT.name)
+    assert agents.config.shared_actor and agents.n_agents == 4 and agents.env_kwargs == env
 
 
-def test_rlcourse_eval_maddpg_pursuit_prints_one_json_line():
-    out = subprocess.run([sys.executable, "-m", "course_lib.cli", "eval", mp.NAME, "--episodes", "2"],
+@pytest.mark.parametrize("swarm", SHIPPED)
+def test_rlcourse_eval_maddpg_pursuit_prints_one_json_line(swarm):
+    name = SHIPPED[swarm][0].NAME
+    out = subprocess.run([sys.executable, "-m", "course_lib.cli", "eval", name, "--episodes", "2"],
                          capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     lines = out.stdout.strip().splitlines()
     assert len(lines) == 1
     figures = json.loads(lines[0])
-    assert figures["episodes"] == 2 and 0 <= figures["maddpg_capture_rate"] <= 1
+    assert figures["episodes"] == 2 and figures["name"] == name and 0 <= figures["maddpg_capture_rate"] <= 1
     assert "pure_pursuit_mean_capture_steps" in figures and "random_capture_rate" in figures
 
 
 def test_load_actors_errors(tmp_path):
-    with pytest.raises(FileNotFoundError, match="rlcourse train maddpg-pursuit"):
+    with pytest.raises(FileNotFoundError, match="rlcourse train maddpg-pursuit`"):
         mp.load_actors(tmp_path / "missing.pt")
+    with pytest.raises(FileNotFoundError, match="rlcourse train maddpg-pursuit-residual`"):
+        mpr.load_actors(tmp_path / "missing.pt")
     torch.save({"something": 1}, tmp_path / "bad.pt")
     with pytest.raises(ValueError, match="not a checkpoint"):
         mp.load_actors(tmp_path / "bad.pt")
@@ -197,3 +225,38 @@ def test_compare_runs_the_hand_made_teams_without_the_swarms_base_controller_opt
     ref = mp.compare(plain, 2, 123, baselines=("pure_pursuit",), frozen=False)
     assert got["pure_pursuit_steps"] == ref["pure_pursuit_steps"]
     assert got["pure_pursuit_capture_rate"] == ref["pure_pursuit_capture_rate"]
+
+
+def test_the_residual_recipe_is_the_course_recipe_with_its_three_changes():
+    """residual_config() is course_config() with γ 0.99 and σ 0.15 → 0.05 over the same share of its
+    budget, in the env where actions correct the Voronoi heuristic and the reward is the area."""
+    assert mpr.NAME in RECIPES and mpr.NAME != mp.NAME
+    base, res = mp.course_config(mpr.EPISODES).__dict__, mpr.residual_config().__dict__
+    changed = {k for k in base if base[k] != res[k]}
+    assert changed == {"gamma", "action_noise", "noise_final"}
+    assert (res["gamma"], res["action_noise"], res["noise_final"]) == (0.99, 0.15, 0.05)
+    assert res["total_steps"] == mpr.EPISODES * mp.EPISODE_LENGTH
+    env = mp.make_env(mpr.RESIDUAL_ENV)
+    assert env.base_controller == "voronoi" and env.reward == "area" and env.correction_scale == 2.0
+    assert mpr.residual_config(10, gamma=0.9).gamma == 0.9
+
+
+def test_the_residual_record_on_fresh_starts_is_what_its_actors_do():
+    """The residual swarm's second evaluation, on starts from FRESH_SEED that no choice looked at:
+    its first episodes replay exactly, and its summary figures are those of its per-episode lists."""
+    torch.set_num_threads(1)
+    fresh = json.loads(mpr.RECORD.read_text())["fresh_starts"]
+    assert fresh["seed"] == mpr.FRESH_SEED and fresh["episodes"] >= 200
+    agents = mpr.load_actors()
+    n = 6
+    got = run_episodes(mp.make_env(agents.env_kwargs), mp.policy_of(agents), n, mpr.FRESH_SEED)
+    assert got["steps"].tolist() == fresh["maddpg_steps"][:n]
+    assert got["captured"].tolist() == fresh["maddpg_captured"][:n]
+    pp = run_episodes(mp.make_env(), pure_pursuit_policy, n, mpr.FRESH_SEED)
+    assert pp["steps"].tolist() == fresh["pure_pursuit_steps"][:n]
+    for team in ("maddpg", "maddpg_frozen", *mp.BASELINES):
+        steps, caught = np.array(fresh[f"{team}_steps"]), np.array(fresh[f"{team}_captured"]) > 0
+        assert len(steps) == fresh["episodes"]
+        assert fresh[f"{team}_capture_rate"] == pytest.approx(caught.mean())
+        if caught.any():
+            assert fresh[f"{team}_mean_capture_steps"] == pytest.approx(steps[caught].mean())

@@ -117,3 +117,4 @@ from course_lib.pretrained import dqn_recipes as _dqn_recipes  # noqa: E402,F401
 from course_lib.pretrained import linear_q_mountain_car as _linear_q_mountain_car  # noqa: E402,F401  (lecture 08)
 from course_lib.pretrained import maddpg_position_control as _maddpg_position_control  # noqa: E402,F401  (registers itself)
 from course_lib.pretrained import maddpg_pursuit as _maddpg_pursuit  # noqa: E402,F401  (registers itself)
+from course_lib.pretrained import maddpg_pursuit_residual as _maddpg_pursuit_residual  # noqa: E402,F401  (lecture 06)

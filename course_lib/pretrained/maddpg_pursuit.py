@@ -68,7 +68,9 @@ swarm captures more often than pure pursuit but takes 1.46 × its time, short of
 target (≤ 0.85 ×). Shown its teammates frozen at their start positions it captures only 49 %:
 the actors use their teammates' observations. Runs with the env's other options (a reward on
 the evader's cell area, teammates' offsets, a residual policy on top of pure pursuit), stopped
-before their budget was spent, are in ``benchmarks/RESULTS.md``; none is shipped.
+before their budget was spent, are in ``benchmarks/RESULTS.md``. The one that reached the target,
+a correction of the Voronoi heuristic paid by the evader's cell area, is shipped as a second
+recipe, :mod:`course_lib.pretrained.maddpg_pursuit_residual` (lecture 06, section 7).
 """
 
 from __future__ import annotations
@@ -215,7 +217,7 @@ def save_actors(agents, path: Path | str) -> None:
                 "env": dict(getattr(agents, "env_kwargs", PAPER_ENV))}, path)
 
 
-def load_actors(path: Path | str = CHECKPOINT):
+def load_actors(path: Path | str = CHECKPOINT, name: str = NAME):
     """A :class:`~course_lib.algos.maddpg.MADDPG` with the actors from ``path`` (critics untrained);
     ``agents.env_kwargs``: the env options it was trained with."""
     import dataclasses
@@ -226,7 +228,7 @@ def load_actors(path: Path | str = CHECKPOINT):
 
     path = Path(path)
     if not path.exists():
-        raise FileNotFoundError(f"{path} is missing: run `rlcourse train {NAME}`")
+        raise FileNotFoundError(f"{path} is missing: run `rlcourse train {name}`")
     state = torch.load(path, map_location="cpu", weights_only=False)
     if not isinstance(state, dict) or "actors" not in state:
         raise ValueError(f"{path} is not a checkpoint written by maddpg_pursuit.save_actors")
@@ -356,22 +358,32 @@ def make_record(agents, history: dict, config, minutes: float, seed: int, comman
             **compare(agents, eval_episodes, EVAL_SEED)}
 
 
+def train_and_record(cfg, env: dict, name: str, checkpoint: Path, record_path: Path, seed: int = 0,
+                     progress: bool = True, eval_episodes: int = EVAL_EPISODES) -> dict:
+    """Train with ``cfg`` in ``env`` on the symmetries, write the actors to ``checkpoint`` and the
+    record (:func:`make_record`, command ``rlcourse train NAME --seed S``) to ``record_path``;
+    the recipes of this module and of :mod:`~course_lib.pretrained.maddpg_pursuit_residual`."""
+    t0 = time.time()
+    agents, history = train_swarm(cfg, seed=seed, progress=progress, augment=COURSE_AUGMENT, env=env)
+    minutes = (time.time() - t0) / 60
+    save_actors(agents, checkpoint)
+    record = make_record(agents, history, cfg, minutes, seed, f"rlcourse train {name} --seed {seed}",
+                         COURSE_AUGMENT, eval_episodes)
+    Path(record_path).write_text(json.dumps(record, indent=1))
+    print(json.dumps({k: v for k, v in summary(record).items() if k != "config"}))
+    return record
+
+
 def train(seed: int = 0, out_dir: Path | str = HERE, progress: bool = True, episodes: int = PAPER_EPISODES,
           eval_episodes: int = EVAL_EPISODES, **overrides) -> int:
-    cfg = course_config(episodes, **overrides)
-    t0 = time.time()
-    agents, history = train_swarm(cfg, seed=seed, progress=progress, augment=COURSE_AUGMENT)
-    minutes = (time.time() - t0) / 60
     out_dir = Path(out_dir)
-    save_actors(agents, out_dir / CHECKPOINT.name)
-    record = make_record(agents, history, cfg, minutes, seed, f"rlcourse train {NAME} --seed {seed}",
-                         COURSE_AUGMENT, eval_episodes)
-    (out_dir / RECORD.name).write_text(json.dumps(record, indent=1))
-    print(json.dumps({k: v for k, v in summary(record).items() if k != "config"}))
+    train_and_record(course_config(episodes, **overrides), COURSE_ENV, NAME, out_dir / CHECKPOINT.name,
+                     out_dir / RECORD.name, seed, progress, eval_episodes)
     return 0
 
 
-def evaluate(episodes: int = EVAL_EPISODES, seed: int | None = None, path: Path | str = CHECKPOINT) -> dict:
+def evaluate(episodes: int = EVAL_EPISODES, seed: int | None = None, path: Path | str = CHECKPOINT,
+             name: str = NAME) -> dict:
     """``rlcourse eval maddpg-pursuit --episodes K --seed S``: the shipped swarm (also with its
     teammates frozen) and the hand-made pursuers of :data:`BASELINES` on the same ``K`` starts
     (seeds ``S … S + K − 1``; ``seed=None``: :data:`EVAL_SEED`, the record's): capture rates,
@@ -382,8 +394,8 @@ def evaluate(episodes: int = EVAL_EPISODES, seed: int | None = None, path: Path 
         raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
-    return {"name": NAME, "episodes": episodes, "seed": seed,
-            **summary(compare(load_actors(path), episodes, seed))}
+    return {"name": name, "episodes": episodes, "seed": seed,
+            **summary(compare(load_actors(path, name), episodes, seed))}
 
 
 RECIPES[NAME] = Recipe(NAME, train, evaluate)
