@@ -227,14 +227,16 @@ def test_compare_runs_the_hand_made_teams_without_the_swarms_base_controller_opt
     assert got["pure_pursuit_capture_rate"] == ref["pure_pursuit_capture_rate"]
 
 
-def test_the_residual_recipe_is_the_course_recipe_with_its_three_changes():
-    """residual_config() is course_config() with γ 0.99 and σ 0.15 → 0.05 over the same share of its
-    budget, in the env where actions correct the Voronoi heuristic and the reward is the area."""
+def test_the_residual_recipe_is_the_course_recipe_with_its_changes():
+    """residual_config() is course_config() with γ 0.99, σ 0.15 → 0.05 over the same share of its
+    budget and a penalty of 0.1 on the corrections, in the env where actions correct the Voronoi
+    heuristic and the reward is the area."""
     assert mpr.NAME in RECIPES and mpr.NAME != mp.NAME
     base, res = mp.course_config(mpr.EPISODES).__dict__, mpr.residual_config().__dict__
     changed = {k for k in base if base[k] != res[k]}
-    assert changed == {"gamma", "action_noise", "noise_final"}
+    assert changed == {"gamma", "action_noise", "noise_final", "action_reg"}
     assert (res["gamma"], res["action_noise"], res["noise_final"]) == (0.99, 0.15, 0.05)
+    assert res["action_reg"] == 0.1
     assert res["total_steps"] == mpr.EPISODES * mp.EPISODE_LENGTH
     env = mp.make_env(mpr.RESIDUAL_ENV)
     assert env.base_controller == "voronoi" and env.reward == "area" and env.correction_scale == 2.0
@@ -260,3 +262,22 @@ def test_the_residual_record_on_fresh_starts_is_what_its_actors_do():
         assert fresh[f"{team}_capture_rate"] == pytest.approx(caught.mean())
         if caught.any():
             assert fresh[f"{team}_mean_capture_steps"] == pytest.approx(steps[caught].mean())
+
+
+@pytest.mark.parametrize("seed", mpr.OTHER_SEEDS)
+def test_the_residual_recipes_other_seeds_ship_with_their_actors_and_records(seed):
+    """The same recipe from another training seed (lecture 06 reports it next to seed 0): its
+    record was made by today's recipe from that seed, and its actors replay its first episodes."""
+    torch.set_num_threads(1)
+    pt, js = mpr.seed_files(seed)
+    rec = json.loads(js.read_text())
+    cfg = {k: (list(v) if isinstance(v, tuple) else v) for k, v in mpr.residual_config().__dict__.items()}
+    assert rec["seed"] == seed and rec["config"] == cfg and rec["env"] == mpr.RESIDUAL_ENV
+    assert rec["command"] == f"rlcourse train {mpr.NAME} --seed {seed}"
+    agents = mp.load_actors(pt, mpr.NAME)
+    for figs, start in ((rec, rec["eval_seed"]), (rec["fresh_starts"], mpr.FRESH_SEED)):
+        got = run_episodes(mp.make_env(agents.env_kwargs), mp.policy_of(agents), 4, start)
+        assert got["steps"].tolist() == figs["maddpg_steps"][:4]
+    assert mpr.seed_files(0) == (mpr.CHECKPOINT, mpr.RECORD)
+    with pytest.raises(ValueError, match="no shipped run"):
+        mpr.seed_files(7)

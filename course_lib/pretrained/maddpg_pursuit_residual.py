@@ -2,7 +2,7 @@
 
 ``rlcourse train maddpg-pursuit-residual [--seed S]`` trains the same MADDPG as
 :mod:`~course_lib.pretrained.maddpg_pursuit` (one shared actor, the arena's symmetries,
-:func:`~course_lib.pretrained.maddpg_pursuit.course_config`) with three changes, and writes
+:func:`~course_lib.pretrained.maddpg_pursuit.course_config`) with four changes, and writes
 ``maddpg_pursuit_residual.pt`` and ``.json`` (the same record as the swarm learned from scratch,
 evaluated on the same reserved starts next to the same hand-made teams).
 ``rlcourse eval maddpg-pursuit-residual --episodes K --seed S`` evaluates it on other starts.
@@ -18,23 +18,35 @@ The changes (:data:`RESIDUAL_ENV`, :data:`RESIDUAL`):
   pursuer, which pays only the closest one;
 * **a critic that looks further ahead and less exploration**: γ = 0.99 (Table 1's; a capture
   takes about 100 steps, and γ = 0.95 looks about 20 ahead) and σ from 0.15 down to 0.05
-  instead of 0.6 → 0.1: the base is already good, so large random corrections only spoil it.
+  instead of 0.6 → 0.1: the base is already good, so large random corrections only spoil it;
+* **a price on corrections**: ``action_reg = 0.1`` (lecture 05's default 0.001) on the actor's
+  pre-tanh output, so a correction has to earn its keep in Q.
 
-What this buys, and what it does not (seed 0, 250 × 256 transitions, 13.4 min on the 2-core
-machine, 2026-12-17; ``benchmarks/RESULTS.md``, "The shipped residual swarm"): on the 200
-reserved evaluation starts the residual swarm captures 99.5 % in 86.2 steps on average, pure
-pursuit 81 % in 104.9 (0.82 ×, lecture 06's target ≤ 0.85); on 200 fresh starts from
-:data:`FRESH_SEED` 97.5 % in 83.8 against 87 % in 102.0 (0.82 ×). But it is 14–16 steps
-*slower than its own zero-correction start*, the heuristic alone (100 %, 72.1 and 67.8), about
-as fast as the selfish intercept heuristic, and it captures as well when shown its teammates
-frozen at their start positions: the cooperation is the heuristic's, and the learned correction
-hardly uses the teammates. With the paper's reward instead of the area the same base was
-pulled to about pure pursuit's time (107.8 steps; one 350 × 256 run with γ 0.95, RESULTS). Lecture 06
-section 7 teaches both readings; the record holds the figures.
+Budget: 250 × 256 transitions (a 350 × 256 run took 20 minutes, beside another run, in this
+env, whose base and reward compute Voronoi cells every step).
+
+Measured (2026-12-17, ``benchmarks/RESULTS.md``, "The shipped residual swarm"), two training
+seeds, each 13 minutes with the other on the second core; deterministic; 200 reserved
+evaluation starts and 200 fresh starts from :data:`FRESH_SEED`:
+
+| | seed 0, evaluation | seed 0, fresh | seed 1, evaluation | seed 1, fresh |
+|---|---|---|---|---|
+| residual swarm: rate, steps to capture | 100 %, 73.6 | 99.5 %, 71.6 | 100 %, 75.5 | 100 %, 73.2 |
+| pure pursuit | 81 %, 104.9 | 87 %, 102.0 | (the same starts) | |
+| time / pure pursuit's (target ≤ 0.85) | 0.70 | 0.70 | 0.72 | 0.72 |
+| the Voronoi heuristic alone | 100 %, 72.1 | 100 %, 67.8 | | |
+
+So the target holds on both seeds and both sets of starts. But the swarm is 1.5–5.4 steps
+*slower than its own zero-correction start*, the heuristic alone, and it captures as well when
+shown its teammates frozen at their start positions: the cooperation is the heuristic's, and
+what the learning achieved is to stay close to it. With lecture 05's penalty of 0.001 the same
+recipe drifted further from its base (86.2 steps on seed 0 and 101.7 on seed 1, 0.82 × and
+0.97 × pure pursuit's: the target failed on seed 1). Lecture 06 section 7 teaches it that way.
 
 The reserved evaluation starts (``maddpg_pursuit.EVAL_SEED``) were used to choose this recipe
 among the runs in RESULTS, so :func:`train` also evaluates on :data:`FRESH_SEED`'s starts
-(``record["fresh_starts"]``).
+(``record["fresh_starts"]``). The run from seed 1 ships as ``maddpg_pursuit_residual_seed1.pt``
+and ``.json`` (:func:`seed_files`).
 """
 
 from __future__ import annotations
@@ -50,9 +62,10 @@ HERE = Path(__file__).parent
 CHECKPOINT = HERE / "maddpg_pursuit_residual.pt"
 RECORD = HERE / "maddpg_pursuit_residual.json"
 RESIDUAL_ENV: dict = {"base_controller": "voronoi", "reward": "area"}
-RESIDUAL = dict(gamma=0.99, action_noise=0.15, noise_final=0.05)
+RESIDUAL = dict(gamma=0.99, action_noise=0.15, noise_final=0.05, action_reg=0.1)
 FRESH_SEED = 2_000_000  # starts 2 000 000 … : see train()
-EPISODES = 250  # the budget: 250 × 256 transitions (350 × 256 takes over 15 minutes with this env)
+OTHER_SEEDS = (1,)  # the same recipe from other training seeds: their actors and records ship too
+EPISODES = 250  # the budget: 250 × 256 transitions (see the docstring)
 
 
 def residual_config(episodes: int = EPISODES, **overrides):
@@ -79,6 +92,17 @@ def train(seed: int = 0, out_dir: Path | str = HERE, progress: bool = True, epis
     record["fresh_starts"] = fresh_evaluation(load_actors(out_dir / CHECKPOINT.name), eval_episodes)
     (out_dir / RECORD.name).write_text(json.dumps(record, indent=1))
     return 0
+
+
+def seed_files(seed: int) -> tuple[Path, Path]:
+    """The checkpoint and record of the run from training seed ``seed`` (0: the shipped swarm;
+    :data:`OTHER_SEEDS`: the same recipe's other runs, written by ``train(seed, out_dir)`` and
+    renamed)."""
+    if seed == 0:
+        return CHECKPOINT, RECORD
+    if seed not in OTHER_SEEDS:
+        raise ValueError(f"no shipped run of {NAME} from seed {seed!r}; shipped: {(0, *OTHER_SEEDS)}")
+    return (HERE / f"{CHECKPOINT.stem}_seed{seed}.pt", HERE / f"{RECORD.stem}_seed{seed}.json")
 
 
 def load_actors(path: Path | str = CHECKPOINT):
