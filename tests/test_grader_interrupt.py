@@ -67,3 +67,38 @@ def test_ctrl_c_stops_promptly_keeps_finished_students_and_resumes(tmp_path):
     assert sorted(again) == ["a1", "a2", "z1", "z2", "z3", "z4"]
     assert all(again[sid]["graded_at"] == first[sid] for sid in saved)  # resumed, not regraded
     assert again["z1"]["exercises"]["1-1"]["status"] == "timed out" and again["z1"]["score"] == 8.0
+
+
+def test_ctrl_c_exits_even_with_more_students_queued_than_a_pipe_holds(tmp_path):
+    """Twenty stuck students (about 220 kB of notebooks queued for the workers, more than a 64 kB
+    pipe holds): Ctrl-C must still end the grader at once. Before the fix the queue's feeder
+    thread, blocked on the full pipe to the stopped workers, held the exit forever."""
+    subs, out = tmp_path / "subs", tmp_path / "out"
+    subs.mkdir()
+    slow = corpus.dump(corpus.solved(ex1_1="while True:\n    pass"))
+    for k in range(20):
+        (subs / f"z{k:02d}.ipynb").write_bytes(slow)
+    assert 20 * len(slow) > 3 * 65536
+    cmd = [sys.executable, "-m", "course_lib.cli", "grade", str(corpus.ASSIGNMENT), str(subs),
+           "--out", str(out), "--jobs", "2", "--timeout", "60", "--no-progress",
+           "--isolation", ISOLATION]
+    env = {**os.environ, "PYTHONPATH": str(corpus.ROOT)}
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while len(corpus.descendants(proc.pid)) < 4 and time.monotonic() < deadline:  # 2 workers, 2 sandboxes
+            assert proc.poll() is None, proc.communicate()
+            time.sleep(0.2)
+        time.sleep(2)
+        tree = corpus.descendants(proc.pid)
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+        stopped_after = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130 and "interrupted" in err, err
+    assert stopped_after < 6.0, f"took {stopped_after:.1f} s to stop"
+    time.sleep(0.5)
+    assert not [p for p in tree if corpus.alive(p)], "a sandbox outlived the grader"

@@ -580,7 +580,6 @@ def _start_without_main(procs) -> None:
 
 def _grade_in_processes(run: Run, todo: list[Submission], finish, n: int, spec: dict) -> None:
     import multiprocessing
-    import queue as queue_module
 
     ctx = multiprocessing.get_context("spawn")  # not fork: the parent may hold torch's threads
     tasks, results = ctx.Queue(), ctx.Queue()
@@ -606,6 +605,21 @@ def _grade_in_processes(run: Run, todo: list[Submission], finish, n: int, spec: 
             p.join(max(0.0, end - time.monotonic()))
             if p.is_alive():
                 p.kill()
+
+    try:
+        _collect(run, todo, finish, procs, results, started, finished, stop_workers)
+    finally:
+        # what is still queued for the workers is not needed once they are gone, and the queue's
+        # feeder thread must not hold up this process's exit: with more submissions queued than
+        # a pipe holds (64 kB, about six notebooks), Ctrl-C used to leave it blocked forever
+        tasks.cancel_join_thread()
+        results.cancel_join_thread()
+
+
+def _collect(run: Run, todo: list[Submission], finish, procs, results, started: set, finished: set,
+             stop_workers) -> None:
+    """The parent's side of :func:`_grade_in_processes`: records in, saved as they come."""
+    import queue as queue_module
 
     try:
         while len(finished) < len(todo):
