@@ -20,6 +20,15 @@ from . import grading_corpus as corpus
 ISOLATION, _ = corpus.isolation()
 
 
+def _start_grading(subs, out) -> subprocess.Popen:
+    """`rlcourse grade` of the corpus assignment on ``subs`` with two workers, as a teacher runs it."""
+    cmd = [sys.executable, "-m", "course_lib.cli", "grade", str(corpus.ASSIGNMENT), str(subs),
+           "--out", str(out), "--jobs", "2", "--timeout", "60", "--no-progress",
+           "--isolation", ISOLATION]
+    env = {**os.environ, "PYTHONPATH": str(corpus.ROOT)}
+    return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
 def test_ctrl_c_stops_promptly_keeps_finished_students_and_resumes(tmp_path):
     subs, out = tmp_path / "subs", tmp_path / "out"
     subs.mkdir()
@@ -28,11 +37,7 @@ def test_ctrl_c_stops_promptly_keeps_finished_students_and_resumes(tmp_path):
     slow = corpus.dump(corpus.solved(ex1_1="while True:\n    pass"))
     for sid in ("z1", "z2", "z3", "z4"):
         (subs / f"{sid}.ipynb").write_bytes(slow)
-    cmd = [sys.executable, "-m", "course_lib.cli", "grade", str(corpus.ASSIGNMENT), str(subs),
-           "--out", str(out), "--jobs", "2", "--timeout", "60", "--no-progress",
-           "--isolation", ISOLATION]
-    env = {**os.environ, "PYTHONPATH": str(corpus.ROOT)}
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = _start_grading(subs, out)
     try:
         deadline = time.monotonic() + 300
         while len(list((out / "results").glob("a*.json"))) < 2 and time.monotonic() < deadline:
@@ -79,11 +84,7 @@ def test_ctrl_c_exits_even_with_more_students_queued_than_a_pipe_holds(tmp_path)
     for k in range(20):
         (subs / f"z{k:02d}.ipynb").write_bytes(slow)
     assert 20 * len(slow) > 3 * 65536
-    cmd = [sys.executable, "-m", "course_lib.cli", "grade", str(corpus.ASSIGNMENT), str(subs),
-           "--out", str(out), "--jobs", "2", "--timeout", "60", "--no-progress",
-           "--isolation", ISOLATION]
-    env = {**os.environ, "PYTHONPATH": str(corpus.ROOT)}
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = _start_grading(subs, out)
     try:
         deadline = time.monotonic() + 120
         while len(corpus.descendants(proc.pid)) < 4 and time.monotonic() < deadline:  # 2 workers, 2 sandboxes
