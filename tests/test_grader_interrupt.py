@@ -26,7 +26,13 @@ def _start_grading(subs, out) -> subprocess.Popen:
            "--out", str(out), "--jobs", "2", "--timeout", "60", "--no-progress",
            "--isolation", ISOLATION]
     env = {**os.environ, "PYTHONPATH": str(corpus.ROOT)}
-    return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # Ctrl-C as in a terminal, however this suite was started: a shell without job control
+    # starts background jobs (`make test &`) with SIGINT ignored, and children inherit that
+    def as_in_a_terminal():
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+    return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=as_in_a_terminal)
 
 
 def test_ctrl_c_stops_promptly_keeps_finished_students_and_resumes(tmp_path):
