@@ -35,6 +35,15 @@ def _start_grading(subs, out) -> subprocess.Popen:
                             preexec_fn=as_in_a_terminal)
 
 
+def _press_ctrl_c(proc: subprocess.Popen, wait: float):
+    """SIGINT to the grader: its process tree just before, its stderr, and the seconds it took to exit."""
+    tree = corpus.descendants(proc.pid)
+    t0 = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=wait)
+    return tree, err, time.monotonic() - t0
+
+
 def test_ctrl_c_stops_promptly_keeps_finished_students_and_resumes(tmp_path):
     subs, out = tmp_path / "subs", tmp_path / "out"
     subs.mkdir()
@@ -50,12 +59,8 @@ def test_ctrl_c_stops_promptly_keeps_finished_students_and_resumes(tmp_path):
             assert proc.poll() is None, proc.communicate()
             time.sleep(0.2)
         time.sleep(3)  # the slow students are running now
-        tree = corpus.descendants(proc.pid)
+        tree, err, stopped_after = _press_ctrl_c(proc, wait=60)
         assert tree, "no sandbox running"
-        t0 = time.monotonic()
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=60)
-        stopped_after = time.monotonic() - t0
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -97,11 +102,7 @@ def test_ctrl_c_exits_even_with_more_students_queued_than_a_pipe_holds(tmp_path)
             assert proc.poll() is None, proc.communicate()
             time.sleep(0.2)
         time.sleep(2)
-        tree = corpus.descendants(proc.pid)
-        t0 = time.monotonic()
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=30)
-        stopped_after = time.monotonic() - t0
+        tree, err, stopped_after = _press_ctrl_c(proc, wait=30)
     finally:
         if proc.poll() is None:
             proc.kill()
