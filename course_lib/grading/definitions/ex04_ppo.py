@@ -197,7 +197,8 @@ VALUE = Exercise(
 # policy itself: no score depends on a number the student's side reports about itself.
 
 HIDDEN = (64, 64)
-MARGIN = 400.0  # the training case: trained minus untrained mean return, on the same starts
+MARGIN = 250.0  # the training case: trained minus untrained mean return, on the same starts (RESULTS:
+# the reference gained 362-1038 on 120 grader-drawn cases, an update that ascends its loss at most 111 on 50)
 TOL = 1e-3  # largest weight difference, relative to the largest change the update makes
 GROUPS = (("mu.", "the policy network μ_θ"), ("_log_std", "the policy's log σ"),
           ("v.", "the value network V_φ"))
