@@ -81,6 +81,7 @@ class PPOConfig:
     log_std_bounds: tuple[float, float] | None = None  # keep log σ in [lo, hi] (None: free)
     log_std_max_final: float | None = None  # hi falls linearly to this over lr_decay_steps
     async_envs: bool = False  # step the environments in worker processes (both cores)
+    rollout_workers: int | None = None  # k: k processes collect whole rollouts (ppo_workers.py)
     compile: bool | None = None  # torch.compile the minibatch loss; None: where it pays (see below)
     env_kwargs: dict = field(default_factory=dict)
     seed: int = 0
@@ -98,6 +99,14 @@ class PPOConfig:
                 raise ValueError(f"PPOConfig.{name} must be in [0, 1], got {getattr(self, name)}")
         if not 0.0 < self.clip < 1.0:
             raise ValueError(f"PPOConfig.clip must be in (0, 1), got {self.clip}")
+        k = self.rollout_workers
+        if k is not None and (isinstance(k, bool) or not isinstance(k, (int, np.integer))
+                              or not 1 <= k <= self.n_envs):
+            raise ValueError(f"PPOConfig.rollout_workers must be None or an integer from 1 to "
+                             f"n_envs = {self.n_envs}, got {k!r}")
+        if k is not None and self.async_envs:
+            raise ValueError("PPOConfig: rollout_workers and async_envs are two ways of using the "
+                             "cores; choose one")
         self.hidden = tuple(self.hidden)
 
 
@@ -479,9 +488,18 @@ def train(config: PPOConfig, progress: bool = True,
     cfg = config
     torch.manual_seed(cfg.seed)
     rng = torch.Generator().manual_seed(cfg.seed)
-    env = make_vec_env(cfg.env_id, cfg.n_envs, cfg.seed, cfg.async_envs, cfg.env_kwargs)
-    obs_dim = env.single_observation_space.shape[0]
-    act_space = env.single_action_space
+    workers = None
+    if cfg.rollout_workers:  # whole rollouts collected by worker processes (ppo_workers.py)
+        from course_lib.algos.ppo_workers import RolloutWorkers
+
+        probe = make_env(cfg.env_id, cfg.env_kwargs)
+        obs_dim, act_space = probe.observation_space.shape[0], probe.action_space
+        probe.close()
+        env = None
+    else:
+        env = make_vec_env(cfg.env_id, cfg.n_envs, cfg.seed, cfg.async_envs, cfg.env_kwargs)
+        obs_dim = env.single_observation_space.shape[0]
+        act_space = env.single_action_space
     act_dim = act_space.shape[0]
     net = ActorCritic(obs_dim, act_dim, cfg.hidden, cfg.log_std_init, cfg.log_std_bounds)
     if init is not None:  # continue from a trained agent: its weights and observation statistics
@@ -505,7 +523,12 @@ def train(config: PPOConfig, progress: bool = True,
     buf_logp, buf_rew, buf_val, buf_next_val = (torch.zeros((T, N)) for _ in range(4))
     buf_term, buf_trunc = torch.zeros((T, N), dtype=torch.bool), torch.zeros((T, N), dtype=torch.bool)
 
-    raw_obs, _ = env.reset(seed=[cfg.seed + i for i in range(N)])
+    if cfg.rollout_workers:
+        workers = RolloutWorkers(cfg.env_id, N, int(cfg.rollout_workers), cfg.seed, cfg.hidden,
+                                 cfg.env_kwargs)
+        raw_obs = workers.initial_obs
+    else:
+        raw_obs, _ = env.reset(seed=[cfg.seed + i for i in range(N)])
     obs = obs_norm(raw_obs, update=True)
     ep_ret, ep_len = np.zeros(N), np.zeros(N, dtype=int)
     n_updates = cfg.total_steps // (N * T)
@@ -525,95 +548,130 @@ def train(config: PPOConfig, progress: bool = True,
     steps = 0
     horizon = cfg.lr_decay_steps or n_updates * N * T  # of the lr annealing and the σ schedule
     lo, hi = cfg.log_std_bounds or (-np.inf, cfg.log_std_init)
-    for update in range(n_updates):
-        t0 = time.perf_counter()
-        lr = cfg.lr * max(0.0, 1.0 - update * N * T / horizon) if cfg.anneal_lr else cfg.lr
-        for g in optim.param_groups:
-            g["lr"] = lr
-        if cfg.log_std_max_final is not None:  # the upper bound on log σ: a linear schedule
-            net.bounds = (lo, hi + (cfg.log_std_max_final - hi) * min(1.0, update * N * T / horizon))
-        finished = []
-        # ---- 1. collect a rollout with the current policy --------------------------------
-        x = torch.as_tensor(obs)
-        with torch.no_grad():
-            v = net.value(x)
-        for t in range(T):
-            with torch.no_grad():
-                a, buf_logp[t] = net.sample(x, rng)
-            buf_obs[t], buf_act[t], buf_val[t] = x, a, v
-            raw_obs, r, term, trunc, info = env.step(np.clip(a.numpy(), act_space.low, act_space.high))
-            ep_ret += r
-            ep_len += 1
-            done = term | trunc
-            if cfg.norm_reward:  # scale rewards by the std of the running discounted return
-                running_ret = running_ret * cfg.gamma + r
-                ret_rms.update(running_ret)
-                running_ret[done] = 0.0
-                r = r / np.sqrt(ret_rms.var + 1e-8)
-            obs = obs_norm(raw_obs, update=True)
-            x = torch.as_tensor(obs)
-            with torch.no_grad():
-                v = net.value(x)  # V(s_{t+1}), also the next step's V(s_t)
-            buf_next_val[t] = v
-            # at an episode end the vector env already reset, so V(s_{t+1}) is that of the
-            # finished episode's final observation (needed to bootstrap at a truncation)
-            if done.any():
-                boot_obs = obs.copy()
-                idx = np.flatnonzero(done)
-                boot_obs[idx] = obs_norm(np.stack(info["final_obs"][idx]))
+    try:
+        for update in range(n_updates):
+            t0 = time.perf_counter()
+            lr = cfg.lr * max(0.0, 1.0 - update * N * T / horizon) if cfg.anneal_lr else cfg.lr
+            for g in optim.param_groups:
+                g["lr"] = lr
+            if cfg.log_std_max_final is not None:  # the upper bound on log σ: a linear schedule
+                net.bounds = (lo, hi + (cfg.log_std_max_final - hi) * min(1.0, update * N * T / horizon))
+            finished = []
+            # ---- 1. collect a rollout with the current policy --------------------------------
+            if workers is not None:
+                finished += _collect_in_workers(workers, net, obs_norm, ret_rms, running_ret, update, cfg,
+                                                buf_obs, buf_act, buf_logp, buf_rew, buf_val, buf_next_val,
+                                                buf_term, buf_trunc)
+            else:
+                x = torch.as_tensor(obs)
                 with torch.no_grad():
-                    buf_next_val[t] = net.value(torch.as_tensor(boot_obs))
-                finished += list(zip(ep_ret[idx], ep_len[idx]))
-                ep_ret[idx], ep_len[idx] = 0.0, 0
-            buf_rew[t] = torch.as_tensor(r, dtype=torch.float32)
-            buf_term[t], buf_trunc[t] = torch.as_tensor(term), torch.as_tensor(trunc)
-        steps += N * T
-        # ---- 2. advantages and value targets: GAE (lecture 02) -----------------------------
-        adv, ret = compute_gae_torch(buf_rew, buf_val, buf_next_val, buf_term, buf_trunc,
-                                     cfg.gamma, cfg.lam)
-        # ---- 3. minibatch epochs on the clipped objective ------------------------------------
-        b_obs, b_act = buf_obs.reshape(N * T, obs_dim), buf_act.reshape(N * T, act_dim)
-        b_logp, b_adv = buf_logp.reshape(-1), adv.reshape(-1)
-        b_ret, b_val = ret.reshape(-1), buf_val.reshape(-1)
-        kls, clipfracs, pls, vls, ents = [], [], [], [], []
-        for _epoch in range(cfg.n_epochs):
-            perm = torch.randperm(N * T, generator=rng)  # shuffle once, then take consecutive slices
-            e_obs, e_act, e_logp, e_adv, e_ret, e_val = (x[perm] for x in (b_obs, b_act, b_logp, b_adv,
-                                                                           b_ret, b_val))
-            for start in range(0, N * T, cfg.batch_size):
-                mb = slice(start, start + cfg.batch_size)
-                stats = update_fn(net, optim, e_obs[mb], e_act[mb], e_logp[mb], e_adv[mb],
-                                  e_ret[mb], e_val[mb], cfg.clip, cfg.clip_value,
-                                  cfg.vf_coef, cfg.ent_coef, cfg.max_grad_norm)
-                for lst, key in ((kls, "approx_kl"), (clipfracs, "clip_fraction"),
-                                 (pls, "policy_loss"), (vls, "value_loss"), (ents, "entropy")):
-                    lst.append(float((stats or {}).get(key, float("nan"))))
-            if cfg.target_kl is not None and np.mean(kls[-(N * T // cfg.batch_size):]) > cfg.target_kl:
-                break
-        # ---- 4. diagnostics --------------------------------------------------------------------
-        var_y = b_ret.var().item()
-        ev = float("nan") if var_y == 0 else 1.0 - (b_ret - b_val).var().item() / var_y
-        fin = np.array(finished) if finished else np.zeros((0, 2))
-        for k, v in (("steps", steps),
-                     ("episode_return", float(fin[:, 0].mean()) if len(fin) else float("nan")),
-                     ("episode_length", float(fin[:, 1].mean()) if len(fin) else float("nan")),
-                     ("episodes", len(fin)), ("approx_kl", float(np.mean(kls))),
-                     ("clip_fraction", float(np.mean(clipfracs))), ("explained_variance", ev),
-                     ("entropy", float(np.mean(ents))), ("policy_loss", float(np.mean(pls))),
-                     ("value_loss", float(np.mean(vls))),
-                     ("fps", N * T / (time.perf_counter() - t0)), ("lr", lr),
-                     ("seconds", time.perf_counter() - t_start)):
-            history[k].append(v)
-        history["all_returns"].extend(float(x) for x in fin[:, 0])
+                    v = net.value(x)
+                for t in range(T):
+                    with torch.no_grad():
+                        a, buf_logp[t] = net.sample(x, rng)
+                    buf_obs[t], buf_act[t], buf_val[t] = x, a, v
+                    raw_obs, r, term, trunc, info = env.step(np.clip(a.numpy(), act_space.low,
+                                                                     act_space.high))
+                    ep_ret += r
+                    ep_len += 1
+                    done = term | trunc
+                    if cfg.norm_reward:  # scale rewards by the std of the running discounted return
+                        running_ret = running_ret * cfg.gamma + r
+                        ret_rms.update(running_ret)
+                        running_ret[done] = 0.0
+                        r = r / np.sqrt(ret_rms.var + 1e-8)
+                    obs = obs_norm(raw_obs, update=True)
+                    x = torch.as_tensor(obs)
+                    with torch.no_grad():
+                        v = net.value(x)  # V(s_{t+1}), also the next step's V(s_t)
+                    buf_next_val[t] = v
+                    # at an episode end the vector env already reset, so V(s_{t+1}) is that of the
+                    # finished episode's final observation (needed to bootstrap at a truncation)
+                    if done.any():
+                        boot_obs = obs.copy()
+                        idx = np.flatnonzero(done)
+                        boot_obs[idx] = obs_norm(np.stack(info["final_obs"][idx]))
+                        with torch.no_grad():
+                            buf_next_val[t] = net.value(torch.as_tensor(boot_obs))
+                        finished += list(zip(ep_ret[idx], ep_len[idx]))
+                        ep_ret[idx], ep_len[idx] = 0.0, 0
+                    buf_rew[t] = torch.as_tensor(r, dtype=torch.float32)
+                    buf_term[t], buf_trunc[t] = torch.as_tensor(term), torch.as_tensor(trunc)
+            steps += N * T
+            # ---- 2. advantages and value targets: GAE (lecture 02) -----------------------------
+            adv, ret = compute_gae_torch(buf_rew, buf_val, buf_next_val, buf_term, buf_trunc,
+                                         cfg.gamma, cfg.lam)
+            # ---- 3. minibatch epochs on the clipped objective ------------------------------------
+            b_obs, b_act = buf_obs.reshape(N * T, obs_dim), buf_act.reshape(N * T, act_dim)
+            b_logp, b_adv = buf_logp.reshape(-1), adv.reshape(-1)
+            b_ret, b_val = ret.reshape(-1), buf_val.reshape(-1)
+            kls, clipfracs, pls, vls, ents = [], [], [], [], []
+            for _epoch in range(cfg.n_epochs):
+                perm = torch.randperm(N * T, generator=rng)  # shuffle once, then take consecutive slices
+                e_obs, e_act, e_logp, e_adv, e_ret, e_val = (x[perm] for x in (b_obs, b_act, b_logp, b_adv,
+                                                                               b_ret, b_val))
+                for start in range(0, N * T, cfg.batch_size):
+                    mb = slice(start, start + cfg.batch_size)
+                    stats = update_fn(net, optim, e_obs[mb], e_act[mb], e_logp[mb], e_adv[mb],
+                                      e_ret[mb], e_val[mb], cfg.clip, cfg.clip_value,
+                                      cfg.vf_coef, cfg.ent_coef, cfg.max_grad_norm)
+                    for lst, key in ((kls, "approx_kl"), (clipfracs, "clip_fraction"),
+                                     (pls, "policy_loss"), (vls, "value_loss"), (ents, "entropy")):
+                        lst.append(float((stats or {}).get(key, float("nan"))))
+                if cfg.target_kl is not None and np.mean(kls[-(N * T // cfg.batch_size):]) > cfg.target_kl:
+                    break
+            # ---- 4. diagnostics --------------------------------------------------------------------
+            var_y = b_ret.var().item()
+            ev = float("nan") if var_y == 0 else 1.0 - (b_ret - b_val).var().item() / var_y
+            fin = np.array(finished) if finished else np.zeros((0, 2))
+            for k, v in (("steps", steps),
+                         ("episode_return", float(fin[:, 0].mean()) if len(fin) else float("nan")),
+                         ("episode_length", float(fin[:, 1].mean()) if len(fin) else float("nan")),
+                         ("episodes", len(fin)), ("approx_kl", float(np.mean(kls))),
+                         ("clip_fraction", float(np.mean(clipfracs))), ("explained_variance", ev),
+                         ("entropy", float(np.mean(ents))), ("policy_loss", float(np.mean(pls))),
+                         ("value_loss", float(np.mean(vls))),
+                         ("fps", N * T / (time.perf_counter() - t0)), ("lr", lr),
+                         ("seconds", time.perf_counter() - t_start)):
+                history[k].append(v)
+            history["all_returns"].extend(float(x) for x in fin[:, 0])
+            if bar is not None:
+                bar.update(N * T)
+                bar.set_postfix(ret=f"{history['episode_return'][-1]:.1f}", fps=f"{history['fps'][-1]:.0f}")
+            if callback is not None:
+                callback(history, agent)
+    finally:
         if bar is not None:
-            bar.update(N * T)
-            bar.set_postfix(ret=f"{history['episode_return'][-1]:.1f}", fps=f"{history['fps'][-1]:.0f}")
-        if callback is not None:
-            callback(history, agent)
-    if bar is not None:
-        bar.close()
-    env.close()
+            bar.close()
+        if workers is not None:
+            workers.close()
+        else:
+            env.close()
     return agent, history
+
+
+def _collect_in_workers(workers, net, obs_norm, ret_rms, running_ret, update, cfg, buf_obs, buf_act,
+                        buf_logp, buf_rew, buf_val, buf_next_val, buf_term, buf_trunc) -> list:
+    """Step 1 with ``rollout_workers``: the workers collect the rollout (ppo_workers.py); here the
+    observation statistics and the reward scaling then take the rollout's steps in order, as the
+    in-process loop does step by step. Fills the buffers; returns the finished episodes."""
+    stats = (obs_norm.rms.mean.copy(), obs_norm.rms.var.copy()) if obs_norm.enabled else None
+    data, finished = workers.rollout(net, stats, cfg.n_steps, update)
+    rew = data["rew"]
+    for t in range(cfg.n_steps):
+        if obs_norm.enabled:
+            obs_norm.rms.update(data["raw_next_obs"][t])
+        if cfg.norm_reward:
+            running_ret *= cfg.gamma
+            running_ret += rew[t]
+            ret_rms.update(running_ret)
+            running_ret[data["term"][t] | data["trunc"][t]] = 0.0
+            rew[t] = rew[t] / np.sqrt(ret_rms.var + 1e-8)
+    for buf, key in ((buf_obs, "obs"), (buf_act, "act"), (buf_logp, "log_prob"), (buf_val, "val"),
+                     (buf_next_val, "next_val"), (buf_rew, "rew"), (buf_term, "term"),
+                     (buf_trunc, "trunc")):
+        buf.copy_(torch.as_tensor(data[key]))
+    return [(ret, length) for _t, _env, ret, length in finished]
 
 
 # ------------------------------------------------------------------------------------------
