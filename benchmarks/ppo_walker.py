@@ -14,9 +14,12 @@ steps the deterministic policy is evaluated on the same ``--episodes`` episodes 
 Ours runs its default configuration: :func:`course_lib.algos.ppo.choose_update` compiles the
 minibatch update with ``torch.compile`` for these minibatches of 64 where a C++ compiler is
 present (the compilation counts in our time) and says so when it runs eagerly; ``--eager``
-forces the eager update. Our environments are stepped by
-:class:`course_lib.envs.vector.ParallelVectorEnv` workers (both cores; identical results to a
-synchronous vector env) unless ``--sync``; SB3 uses rl-zoo's default ``DummyVecEnv``.
+forces the eager update. Our rollouts are collected by two worker processes, each stepping
+half of the environments with its own copy of the policy (``PPOConfig(rollout_workers=2)``,
+:mod:`course_lib.algos.ppo_workers`); ``--collect async`` steps the environments in
+:class:`course_lib.envs.vector.ParallelVectorEnv` workers and computes the actions in the main
+process (identical results to ``--collect sync``, everything in one process). SB3 uses
+rl-zoo's default ``DummyVecEnv``.
 Needs the ``bench`` extra (stable-baselines3).
 
 **The recipe** (``--recipe``): ``rlcourse train ppo-walker``'s training from scratch for each
@@ -60,11 +63,14 @@ def evaluate_policy(act, episodes: int, seed: int) -> np.ndarray:
     return total
 
 
-def run_ours(steps: int, eval_every: int, episodes: int, seed: int, async_envs: bool,
+COLLECT = {"workers": {"rollout_workers": 2}, "async": {"async_envs": True}, "sync": {}}
+
+
+def run_ours(steps: int, eval_every: int, episodes: int, seed: int, collect: str = "workers",
              compile_loss: bool | None = None) -> dict:
     rollout = ZOO["n_envs"] * ZOO["n_steps"]
     steps = -(-steps // rollout) * rollout  # whole rollouts, at least `steps` (as SB3's learn does)
-    cfg = ppo.PPOConfig(**ZOO, total_steps=steps, seed=seed, async_envs=async_envs, compile=compile_loss)
+    cfg = ppo.PPOConfig(**ZOO, total_steps=steps, seed=seed, compile=compile_loss, **COLLECT[collect])
     marks, evals, eval_seconds = list(range(eval_every, steps + 1, eval_every)), {}, [0.0]
 
     def callback(history, agent):
@@ -163,9 +169,12 @@ def main() -> None:
     ap.add_argument("--eval-every", type=int, default=1_000_000)
     ap.add_argument("--episodes", type=int, default=20)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--sync", action="store_true",
-                    help="step our environments in this process (default: ParallelVectorEnv "
-                         "workers, both cores; the results are identical, only the speed differs)")
+    ap.add_argument("--collect", choices=tuple(COLLECT), default="workers",
+                    help="how ours uses the cores: 'workers' (default), two processes that collect "
+                         "whole rollouts with their own copy of the policy (PPOConfig(rollout_workers=2)); "
+                         "'async', the environments stepped in two ParallelVectorEnv workers, the "
+                         "actions computed here (the results of 'sync'); 'sync', everything in this process")
+    ap.add_argument("--sync", action="store_true", help="the same as --collect sync")
     ap.add_argument("--eager", action="store_true",
                     help="ours with PPOConfig(compile=False): the eager minibatch update (the "
                          "default compiles it with torch.compile where a C++ compiler is present; "
@@ -186,7 +195,8 @@ def main() -> None:
         run_recipe(args.seeds, args.out, args.json)
         return
     none = {"steps": 0, "seconds": float("nan"), "fps": float("nan"), "eval": {}, "compiled": False}
-    ours = (run_ours(args.steps, args.eval_every, args.episodes, args.seed, not args.sync,
+    collect = "sync" if args.sync else args.collect
+    ours = (run_ours(args.steps, args.eval_every, args.episodes, args.seed, collect,
                      False if args.eager else None)
             if args.only in (None, "ours") else none)
     sb3 = (run_sb3(args.steps, args.eval_every, args.episodes, args.seed)
@@ -196,7 +206,7 @@ def main() -> None:
     print(f"\n{datetime.date.today()}  {platform.machine()}, {os.cpu_count()} CPUs, torch "
           f"{torch.__version__}, stable-baselines3 {stable_baselines3.__version__}")
     print(f"PPO on BipedalWalker-v3, rl-zoo hyperparameters, {args.steps:,} steps, seed {args.seed}; "
-          f"ours: {'SyncVectorEnv' if args.sync else 'ParallelVectorEnv (2 workers)'}, "
+          f"ours: {collect} ({COLLECT[collect] or 'SyncVectorEnv'}), "
           f"{'compiled' if ours['compiled'] else 'eager'} update{'' if ours['steps'] else ' (not run)'}, "
           f"SB3: DummyVecEnv (rl-zoo's default){'' if sb3['steps'] else ' (not run)'}, both one torch thread")
     print(f"  load average (1, 5, 15 min) at the end: {', '.join(f'{x:.2f}' for x in os.getloadavg())}")
