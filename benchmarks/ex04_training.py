@@ -50,9 +50,10 @@ def main() -> None:
             inputs = case.inputs(np.random.default_rng(seed))
             before, after = d.pendulum_gain(inputs, lambda a, fn=fn: run.update(fn, a))
             gains.append(after - before)
-            print(f"{name:17s} case {seed} (seed {inputs['seed']}): before {before:7.1f} after {after:7.1f} gain "
-                  f"{after - before:6.1f} -> {'pass' if after - before >= d.MARGIN else 'fail'}"
-                  f"  ({time.perf_counter() - t0:.0f} s)", flush=True)
+            print(f"{name:17s} case {seed} (seed {inputs['seed']}): before {before:7.1f} after "
+                  f"{after:7.1f} gain {after - before:6.1f} -> "
+                  f"{'pass' if after - before >= d.MARGIN else 'fail'}  ({time.perf_counter() - t0:.0f} s)",
+                  flush=True)
         fails = sum(g < d.MARGIN for g in gains)
         print(f"{name}: {len(gains)} cases, gain {min(gains):.1f} to {max(gains):.1f} (median "
               f"{np.median(gains):.1f}), {fails} below the margin {d.MARGIN:.0f}")

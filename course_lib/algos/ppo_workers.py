@@ -8,9 +8,9 @@ workers while the main process computes every step's actions (``async_envs=True`
 inference runs on all cores at once and the two pipe messages per step disappear.
 
 What is the same as :func:`course_lib.algos.ppo.train`'s in-process rollout: the
-environments and their seeds, the reward scaling and the observation statistics, which the
-learner updates after the rollout with the same observations in the same order (so they end
-each rollout exactly where the in-process loop's would). What differs, and why the results
+environments and their seeds, the reward scaling and the observation statistics: the learner
+updates them after the rollout, taking in its steps in the order the in-process loop takes
+them in step by step. What differs, and why the results
 are not bit for bit those of the in-process loop: during a rollout the workers normalize
 observations with the statistics *at the start* of the rollout (they cannot see the other
 workers' observations), and each worker draws its exploration noise from its own generator,
