@@ -26,6 +26,8 @@ import multiprocessing as mp
 
 import numpy as np
 
+from course_lib.envs.vector import WorkerPool
+
 #: What a worker sends back per rollout, each of shape (T, n, ...) for its n environments.
 FIELDS = ("obs", "raw_next_obs", "act", "log_prob", "val", "next_val", "rew", "term", "trunc")
 
@@ -97,7 +99,7 @@ def _worker(conn, env_id: str, env_kwargs: dict, first: int, n: int, hidden: tup
         conn.close()
 
 
-class RolloutWorkers:
+class RolloutWorkers(WorkerPool):
     """``n_envs`` copies of ``env_id`` in ``n_workers`` processes that collect whole rollouts."""
 
     def __init__(self, env_id: str, n_envs: int, n_workers: int, seed: int, hidden: tuple,
@@ -144,23 +146,3 @@ class RolloutWorkers:
         data = {k: np.concatenate([p[0][k] for p in parts], axis=1) for k in FIELDS}
         finished = sorted(e for p in parts for e in p[1])
         return data, finished
-
-    def close(self) -> None:
-        if self.closed:
-            return
-        for conn in self._conns:
-            try:
-                conn.send(("close", None))
-            except (BrokenPipeError, OSError):
-                pass
-        for p in self._procs:
-            p.join(timeout=5)
-            if p.is_alive():
-                p.terminate()
-        self.closed = True
-
-    def __del__(self):
-        try:
-            self.close()
-        except Exception:  # noqa: BLE001 - interpreter shutdown
-            pass

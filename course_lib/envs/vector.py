@@ -46,7 +46,33 @@ def _worker(conn, env_id: str, env_kwargs: dict, n: int) -> None:
         conn.close()
 
 
-class ParallelVectorEnv:
+class WorkerPool:
+    """Worker processes behind pipes (``self._conns``, ``self._procs``): told to close, then joined."""
+
+    closed = True
+
+    def close(self):
+        if self.closed:
+            return
+        for conn in self._conns:
+            try:
+                conn.send(("close", None))
+            except (BrokenPipeError, OSError):
+                pass
+        for p in self._procs:
+            p.join(timeout=5)
+            if p.is_alive():
+                p.terminate()
+        self.closed = True
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001 - interpreter shutdown
+            pass
+
+
+class ParallelVectorEnv(WorkerPool):
     """``num_envs`` copies of ``env_id`` stepped by ``n_workers`` processes (see module doc)."""
 
     def __init__(self, env_id: str, num_envs: int, n_workers: int | None = None,
@@ -102,23 +128,3 @@ class ParallelVectorEnv:
         for i in np.flatnonzero(done):
             final_obs[i] = final[i]
         return obs, r, term, trunc, {"final_obs": final_obs, "_final_obs": done}
-
-    def close(self):
-        if self.closed:
-            return
-        for conn in self._conns:
-            try:
-                conn.send(("close", None))
-            except (BrokenPipeError, OSError):
-                pass
-        for p in self._procs:
-            p.join(timeout=5)
-            if p.is_alive():
-                p.terminate()
-        self.closed = True
-
-    def __del__(self):
-        try:
-            self.close()
-        except Exception:  # noqa: BLE001 - interpreter shutdown
-            pass
