@@ -212,14 +212,24 @@ def test_every_lecture_solution_gets_full_marks_and_exercise_zero(tmp_path, solu
     records = grade(assignment, [subs], tmp_path / "out", timeout=300, progress=False)
     graded = load_assignment(assignment).graded
     written = {g.grade_id: g.points for g in graded if g.kind != "code"}  # graded by hand
+    lost = {gid: [c for c in ex.get("cases", []) if not c[1]]
+            for gid, ex in records["sol"]["exercises"].items()
+            if gid not in written and ex["points"] < ex["max_points"]}
+    # the whole message of every case the model answer lost (a seed it fails on can then be rerun)
     assert records["sol"]["score"] == sum(g.points for g in graded) - sum(written.values()), \
-        records["sol"]["exercises"]
+        f"grader seed {(tmp_path / 'out' / '.grader-seed').read_text().strip()!r}:\n" + \
+        "\n".join(f"{gid} {ex_id_status(records, gid)}: {cases}" for gid, cases in lost.items())
     for gid in written:  # the model answer waits for the instructor's points
         assert records["sol"]["exercises"][gid]["status"] == "needs manual grading"
     assert records["sol"]["flags"] == []
     assert records["ex"]["score"] == 0.0 and records["ex"]["status"] == "graded"
     assert {x["status"] for x in records["ex"]["exercises"].values()} <= {"not attempted",
                                                                           "needs manual grading"}
+
+
+def ex_id_status(records, gid):
+    ex = records["sol"]["exercises"][gid]
+    return f"({ex['status']}, {ex['points']} of {ex['max_points']} points)"
 
 
 def test_merge_cell_keeps_only_the_solution_region():

@@ -233,6 +233,11 @@ ACTOR_TRACE = Exercise(
 
 MAX_FEATURES = 3
 BAR = 0.05  # the median run must close 95 % of the gap from the uniform policy to J*
+#: Runs per case. Even with the model features 4-9 % of single runs end far from J* (some worse
+#: than the uniform policy) on tasks whose optimum exits late, so a median of 4 runs failed a
+#: correct design in about 1 case in 23 at 9 %; that of 12 runs fails in about 1 in 3300
+#: (binomial; benchmarks/ex09_features.py --traps, benchmarks/RESULTS.md "Exercise 9-3's cases").
+N_RUNS = 12
 STEPS = dict(alpha=0.2, beta=0.1, n0=5000.0, kappa_alpha=0.6, kappa_beta=0.7)
 OTHER_TASKS = {"p_exit_move": (0.9, 0.9, 0.7, 0.9, 1.0), "exit_reward": (-1.0, -1.02, -1.05, -1.05, -1.02),
                "behaviour_p_exit": (0.5, 0.45, 0.5, 0.55, 0.45), "gamma": 0.65}  # optimum: exit from 7
@@ -327,11 +332,11 @@ FEATURES = Exercise(
     cases=(
         Case("the lecture's five drivers, 12000 steps", _tasks_inputs(
             {"p_exit_move": ref.LECTURE_P_EXIT_MOVE, "exit_reward": ref.LECTURE_EXIT_REWARD,
-             "behaviour_p_exit": ref.LECTURE_BEHAVIOUR_P_EXIT, "gamma": ref.LECTURE_GAMMA}, 12_000, 4),
+             "behaviour_p_exit": ref.LECTURE_BEHAVIOUR_P_EXIT, "gamma": ref.LECTURE_GAMMA}, 12_000, N_RUNS),
              run.features, _judge_features),
-        Case("five other drivers, 12000 steps", _tasks_inputs(OTHER_TASKS, 12_000, 4), run.features,
+        Case("five other drivers, 12000 steps", _tasks_inputs(OTHER_TASKS, 12_000, N_RUNS), run.features,
              _judge_features, scope="check"),
-        Case("drivers the grader draws, 15000 steps", _secret_tasks_inputs(15_000, 4), run.features,
+        Case("drivers the grader draws, 15000 steps", _secret_tasks_inputs(15_000, N_RUNS), run.features,
              _judge_features, scope="grader"),
     ),
 )
