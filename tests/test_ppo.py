@@ -259,6 +259,23 @@ def test_sigma_schedule_lowers_the_bound_linearly():
     assert net.log_std.item() == pytest.approx(-1.1)  # sigma = min(exp(learned), exp(bound))
 
 
+def test_sigma_schedule_can_start_late():
+    steps = 8 * 64
+    cfg = PPOConfig(env_id="Pendulum-v1", n_envs=8, n_steps=64, total_steps=6 * steps, batch_size=256,
+                    n_epochs=1, log_std_bounds=(-5.0, -0.5), log_std_max_final=-1.3,
+                    log_std_decay_start=2 * steps, seed=0, compile=False)
+    seen = []
+    train(cfg, progress=False, callback=lambda h, agent: seen.append(agent.net.bounds[1]))
+    # hi holds up to step 1024, then falls linearly to the final bound at the horizon (3072)
+    np.testing.assert_allclose(seen, [-0.5, -0.5, -0.5, -0.7, -0.9, -1.1], atol=1e-12)
+    for bad, match in (({"log_std_decay_start": 6 * steps}, "below the σ schedule's end"),
+                       ({"log_std_decay_start": -1}, "log_std_decay_start"),
+                       ({"log_std_decay_start": True}, "log_std_decay_start"),
+                       ({"log_std_max_final": None}, "needs log_std_max_final")):
+        with pytest.raises(ValueError, match=match):
+            PPOConfig(**{**cfg.__dict__, **bad})
+
+
 def test_sigma_schedule_survives_save_and_load(tmp_path):
     cfg = PPOConfig(env_id="Pendulum-v1", n_envs=8, n_steps=64, total_steps=2 * 512, batch_size=256,
                     n_epochs=1, log_std_bounds=(-5.0, -0.5), log_std_max_final=-2.5, seed=0, compile=False)

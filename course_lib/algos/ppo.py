@@ -21,7 +21,7 @@ Around it the usual engineering that makes PPO work on a walker: running observa
 normalization, reward scaling by the running std of the discounted return, advantage
 normalization per minibatch, gradient-norm clipping, a linearly annealed learning rate and
 optionally an upper bound on log σ that falls linearly (``log_std_bounds``,
-``log_std_max_final``).
+``log_std_max_final``), from the start or from ``log_std_decay_start`` on.
 
 Speed: with rl-zoo's minibatches of 64, a rollout of 65,536 steps means 10,240 gradient steps
 on tiny tensors, where launching operations costs more than the arithmetic. Shuffled data is
@@ -80,6 +80,7 @@ class PPOConfig:
     log_std_init: float = 0.0
     log_std_bounds: tuple[float, float] | None = None  # keep log σ in [lo, hi] (None: free)
     log_std_max_final: float | None = None  # hi falls linearly to this over lr_decay_steps
+    log_std_decay_start: int = 0  # ... starting at this step (before it, hi holds)
     async_envs: bool = False  # step the environments in worker processes (both cores)
     rollout_workers: int | None = None  # k: k processes collect whole rollouts (ppo_workers.py)
     compile: bool | None = None  # torch.compile the minibatch loss; None: where it pays (see below)
@@ -107,6 +108,14 @@ class PPOConfig:
         if k is not None and self.async_envs:
             raise ValueError("PPOConfig: rollout_workers and async_envs are two ways of using the "
                              "cores; choose one")
+        s = self.log_std_decay_start
+        if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 0 or (
+                s >= (self.lr_decay_steps or self.total_steps)):
+            raise ValueError(f"PPOConfig.log_std_decay_start must be an integer step from 0 to below the "
+                             f"σ schedule's end (lr_decay_steps or total_steps), got {s!r}")
+        if s and self.log_std_max_final is None:
+            raise ValueError("PPOConfig.log_std_decay_start needs log_std_max_final (where σ's bound "
+                             "falls to)")
         self.hidden = tuple(self.hidden)
 
 
@@ -555,7 +564,9 @@ def train(config: PPOConfig, progress: bool = True,
             for g in optim.param_groups:
                 g["lr"] = lr
             if cfg.log_std_max_final is not None:  # the upper bound on log σ: a linear schedule
-                net.bounds = (lo, hi + (cfg.log_std_max_final - hi) * min(1.0, update * N * T / horizon))
+                start = cfg.log_std_decay_start
+                frac = min(1.0, max(0.0, update * N * T - start) / max(1, horizon - start))
+                net.bounds = (lo, hi + (cfg.log_std_max_final - hi) * frac)
             finished = []
             # ---- 1. collect a rollout with the current policy --------------------------------
             if workers is not None:
