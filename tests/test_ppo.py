@@ -276,6 +276,22 @@ def test_sigma_schedule_can_start_late():
             PPOConfig(**{**cfg.__dict__, **bad})
 
 
+@pytest.mark.skipif(ppo.cxx_compiler() is None, reason="torch.compile on CPU needs a C++ compiler")
+def test_compiled_update_compiles_once_while_the_sigma_bound_moves():
+    """The bound changes every update; it must not be a constant of the compiled loss (before
+    the fix: one compilation per update, up to dynamo's limit of 8, then eager)."""
+    import torch._dynamo
+    import torch._dynamo.utils
+
+    torch._dynamo.reset()
+    torch._dynamo.utils.counters.clear()
+    cfg = PPOConfig(env_id="Pendulum-v1", n_envs=4, n_steps=64, total_steps=3 * 256, batch_size=64,
+                    n_epochs=1, log_std_bounds=(-5.0, -0.5), log_std_max_final=-1.5, compile=True, seed=0)
+    agent, _ = train(cfg, progress=False)
+    assert agent.net.bounds[1] == pytest.approx(-0.5 - 2 / 3)  # the bound did move
+    assert torch._dynamo.utils.counters["stats"]["unique_graphs"] == 1
+
+
 def test_sigma_schedule_survives_save_and_load(tmp_path):
     cfg = PPOConfig(env_id="Pendulum-v1", n_envs=8, n_steps=64, total_steps=2 * 512, batch_size=256,
                     n_epochs=1, log_std_bounds=(-5.0, -0.5), log_std_max_final=-2.5, seed=0, compile=False)

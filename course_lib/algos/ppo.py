@@ -194,15 +194,35 @@ class ActorCritic(nn.Module):
         super().__init__()
         self.mu = mlp(obs_dim, hidden, act_dim, out_gain=0.01)
         self._log_std = nn.Parameter(torch.full((act_dim,), float(log_std_init)))
-        self.bounds = tuple(log_std_bounds) if log_std_bounds is not None else None
+        self.bounds = log_std_bounds
         self.v = mlp(obs_dim, hidden, 1, out_gain=1.0)
+
+    @property
+    def bounds(self) -> tuple[float, float] | None:
+        """``(lo, hi)`` on log σ, or None. A σ schedule sets new ones every update."""
+        return self._bounds
+
+    @bounds.setter
+    def bounds(self, value) -> None:
+        # kept twice: as numbers, and as a tensor the clamp reads, updated in place, so that a
+        # compiled loss (torch.compile) sees no new constant, and compiles once, when σ's bound
+        # moves every update (as Python numbers they were part of its guards: one compilation
+        # per update until dynamo gave up)
+        self._bounds = None if value is None else tuple(value)
+        if "_bounds_t" not in self._buffers:
+            self.register_buffer("_bounds_t", None, persistent=False)
+        t = None if value is None else torch.tensor(self._bounds, dtype=torch.float32)
+        if t is None or self._buffers["_bounds_t"] is None:
+            self._buffers["_bounds_t"] = t
+        else:
+            self._buffers["_bounds_t"].copy_(t)
 
     @property
     def log_std(self) -> torch.Tensor:
         """log σ, clamped to ``log_std_bounds`` if given (exploration neither dies nor explodes)."""
-        if self.bounds is None:
+        if self._bounds_t is None:
             return self._log_std
-        return self._log_std.clamp(*self.bounds)
+        return self._log_std.clamp(self._bounds_t[0], self._bounds_t[1])
 
     def dist(self, obs: torch.Tensor) -> torch.distributions.Normal:
         return torch.distributions.Normal(self.mu(obs), self.log_std.exp())
