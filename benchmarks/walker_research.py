@@ -12,6 +12,12 @@ record's evaluation seeds (1000...) are never used here: choices are made on the
         [--steps 1998848] [--every 25] [--save-every 12] [--out /tmp/walker_research]
     PYTHONPATH=$PWD python benchmarks/walker_research.py --evaluate 'DIR/NAME_s0_*.pt' [--episodes 50]
 
+``--init SNAPSHOT`` continues a saved agent (its weights and observation statistics; the reward
+scaling and Adam start afresh), as round 3's second phase did: R2 on seed S was
+``R2 5+S --init DIR/K_sS_144.pt --steps 802816 --overrides '{"batch_size": 64, "lr": 3e-4,
+"lr_decay_steps": 802816}'`` after ``K S --overrides '{"log_std_max_final": null}'`` (seed 0's
+snapshot from the full K run; seeds 1 and 2 with ``--steps 1179648``, their ``_final.pt``).
+
 The training seconds it logs leave the evaluations out.
 """
 
@@ -55,6 +61,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("/tmp/walker_research"))
     parser.add_argument("--evaluate", metavar="PATTERN", help="evaluate saved snapshots instead")
     parser.add_argument("--episodes", type=int, default=50)
+    parser.add_argument("--init", type=Path, help="continue this saved agent")
     args = parser.parse_args()
     torch.set_num_threads(1)
     if args.evaluate:
@@ -83,7 +90,8 @@ def main() -> None:
                   f"held-out {r.mean():.1f} (falls {(r < 0).sum()} of 10), best average of 100 training "
                   f"episodes {best:.1f}, σ bound e^{bound:.2f}", flush=True)
 
-    agent, h = ppo.train(cfg, progress=False, callback=callback)
+    init = ppo.PPOAgent.load(args.init) if args.init else None
+    agent, h = ppo.train(cfg, progress=False, callback=callback, init=init)
     seconds = time.perf_counter() - t0 - eval_seconds[0]
     agent.save(args.out / f"{args.name}_s{args.seed}_final.pt")
     r = ppo.evaluate(agent, episodes=100, seed=300_000)
