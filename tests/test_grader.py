@@ -217,7 +217,7 @@ def test_every_lecture_solution_gets_full_marks_and_exercise_zero(tmp_path, solu
             if gid not in written and ex["points"] < ex["max_points"]}
     # the whole message of every case the model answer lost (a seed it fails on can then be rerun)
     assert records["sol"]["score"] == sum(g.points for g in graded) - sum(written.values()), \
-        f"grader seed {(tmp_path / 'out' / '.grader-seed').read_text().strip()!r}:\n" + \
+        f"grader seed {grader_seed(tmp_path / 'out')!r}:\n" + \
         "\n".join(f"{gid} {ex_id_status(records, gid)}: {cases}" for gid, cases in lost.items())
     for gid in written:  # the model answer waits for the instructor's points
         assert records["sol"]["exercises"][gid]["status"] == "needs manual grading"
@@ -225,6 +225,14 @@ def test_every_lecture_solution_gets_full_marks_and_exercise_zero(tmp_path, solu
     assert records["ex"]["score"] == 0.0 and records["ex"]["status"] == "graded"
     assert {x["status"] for x in records["ex"]["exercises"].values()} <= {"not attempted",
                                                                           "needs manual grading"}
+
+
+def grader_seed(out: Path) -> str:
+    """The salt the grader drew the cases from (to rerun a failure), or why it is not known."""
+    try:
+        return (out / ".grader-seed").read_text().strip()
+    except OSError as exc:
+        return f"not readable: {exc}"
 
 
 def ex_id_status(records, gid):
