@@ -37,6 +37,16 @@ def test_ppo_walker_checkpoint_walks():
     assert len(rec["curve"]["steps"]) == rec["steps"] // (cfg["n_envs"] * cfg["n_steps"])
 
 
+def test_ppo_walker_checkpoint_on_all_100_record_episodes():
+    # Lecture 04's full-mode check, in CI: the same weights walk a little differently where the
+    # last bit of a product rounds differently (309.7 with no fall on the recording machine,
+    # 302.4 with one fall here; benchmarks/walker_rounding.py), so the check is what held under
+    # every rounding measured, not the record's exact score.
+    torch.set_num_threads(1)
+    returns = ppo.evaluate(ppo_walker.load(), episodes=ppo_walker.EVAL_EPISODES, seed=ppo_walker.EVAL_SEED)
+    assert returns.mean() >= 295 and (returns < 0).sum() <= 2, (returns.mean(), np.sort(returns)[:5])
+
+
 def test_ppo_walker_evaluate_takes_episodes_and_seed():
     torch.set_num_threads(1)
     a = ppo_walker.evaluate(episodes=2, seed=123)
