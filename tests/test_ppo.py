@@ -336,3 +336,75 @@ def test_a_failing_compilation_falls_back_to_the_eager_update(monkeypatch, capsy
     assert "torch.compile failed (RuntimeError: inductor: no working compiler)" in capsys.readouterr().out
     with pytest.raises(RuntimeError, match="no working compiler"):
         ppo.compiled_minibatch_update()(nets[1], opts[1], *args)
+
+
+def test_mean_bound_penalty_by_hand():
+    """ppo_loss(bound_coef=c) adds c · mean_i Σ_j max(0, |μ_j(s_i)| − 1)², nothing else."""
+    torch.manual_seed(3)
+    net = ActorCritic(3, 2, hidden=(8, 8))
+    with torch.no_grad():
+        net.mu[-1].bias.copy_(torch.tensor([1.6, -2.5]))  # means outside the box
+    obs, act = torch.randn(16, 3), torch.randn(16, 2)
+    args = (net, obs, act, torch.randn(16), torch.randn(16), torch.randn(16), torch.randn(16), 0.2, None, 0.5,
+            0.0)
+    plain, d0 = ppo.ppo_loss(*args)
+    with_penalty, d1 = ppo.ppo_loss(*args, bound_coef=0.3)
+    with torch.no_grad():
+        mu = net.mu(obs).numpy()
+    expected = 0.3 * np.mean(np.sum(np.maximum(0.0, np.abs(mu) - 1.0) ** 2, axis=1))
+    assert expected > 0.1
+    assert (with_penalty - plain).item() == pytest.approx(expected, rel=1e-5)
+    assert torch.equal(d0, d1)  # the diagnostics are the PPO terms alone
+    with torch.no_grad():
+        net.mu[-1].bias.zero_()
+        net.mu[-1].weight.zero_()  # every mean 0, inside the box: no penalty
+    assert ppo.ppo_loss(*args, bound_coef=0.3)[0].item() == ppo.ppo_loss(*args)[0].item()
+
+
+def test_mean_bound_penalty_pulls_saturated_means_back_into_the_box():
+    """Where every sample is clipped to the same action (zero advantages here: no surrogate
+    gradient at all), the penalty alone moves a mean of 3 towards the box, and stops at its edge
+    (plain gradient descent: no momentum to carry it further)."""
+    torch.manual_seed(4)
+    net = ActorCritic(3, 1, hidden=(8, 8))
+    with torch.no_grad():
+        net.mu[-1].bias.fill_(3.0)
+    opt = torch.optim.SGD(net.parameters(), lr=0.05)
+    obs = torch.randn(64, 3)
+    zeros = torch.zeros(64)
+    for _ in range(300):
+        act = net.sample(obs)[0].detach()
+        old_logp = net.log_prob(obs, act).detach()
+        ppo.ppo_minibatch_update(net, opt, obs, act, old_logp, zeros, zeros, zeros, 0.2, None, 0.0, 0.0, 10.0,
+                                 bound_coef=1.0)
+    with torch.no_grad():
+        mu = net.mu(obs)
+    assert mu.max().item() < 1.05 and mu.min().item() > 0.8
+
+
+def test_mean_bound_coef_is_checked():
+    for bad in (-0.1, float("nan"), float("inf"), True, "0.1"):
+        with pytest.raises(ValueError, match="mean_bound_coef"):
+            PPOConfig(mean_bound_coef=bad)
+    with pytest.raises(ValueError, match=r"outside \[-1, 1\].*Pendulum-v1"):
+        train(PPOConfig(**{**PENDULUM, "total_steps": 2048, "mean_bound_coef": 0.1}), progress=False)
+
+
+def test_compiled_update_applies_the_mean_bound_penalty():
+    torch.manual_seed(5)
+    nets = [ActorCritic(3, 2, hidden=(16, 16)) for _ in range(2)]
+    nets[1].load_state_dict(nets[0].state_dict())
+    for n in nets:
+        with torch.no_grad():
+            n.mu[-1].bias.fill_(2.0)
+    opts = [torch.optim.Adam(n.parameters(), lr=3e-3, eps=1e-5) for n in nets]
+    fns = [ppo.ppo_minibatch_update, ppo.compiled_minibatch_update()]
+    obs, act = torch.randn(64, 3), torch.randn(64, 2)
+    args = (obs, act, torch.randn(64) - 2.0, torch.randn(64), torch.randn(64), torch.randn(64), 0.18, None,
+            0.5, 0.0, 0.5)
+    for _ in range(5):
+        for f, n, o in zip(fns, nets, opts):
+            f(n, o, *args, bound_coef=0.5)
+    for (k, a), b in zip(nets[0].state_dict().items(), nets[1].state_dict().values()):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5, msg=k)
+    assert nets[1].mu[-1].bias.max().item() < 2.0  # the penalty moved the means in

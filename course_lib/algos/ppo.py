@@ -16,7 +16,9 @@ multi-agent lecture (#5), whose eqs. (22)–(40) state PPO for one agent:
 
 The loop, top to bottom: collect ``n_steps`` from ``n_envs`` environments with the current
 policy; compute GAE (bootstrapping at time-limit truncations from the final observation);
-then ``n_epochs`` passes of minibatch gradient steps on ``−L^CLIP + c_v L^V − c_e H``.
+then ``n_epochs`` passes of minibatch gradient steps on ``−L^CLIP + c_v L^V − c_e H``, plus
+``c_b L^B`` where ``mean_bound_coef`` c_b > 0: a term of ours, not the lecture's, that pulls
+policy means lying outside the action box [−1, 1] back in (:func:`mean_bound_penalty`).
 Around it the usual engineering that makes PPO work on a walker: running observation
 normalization, reward scaling by the running std of the discounted return, advantage
 normalization per minibatch, gradient-norm clipping, a linearly annealed learning rate and
@@ -81,6 +83,7 @@ class PPOConfig:
     log_std_bounds: tuple[float, float] | None = None  # keep log σ in [lo, hi] (None: free)
     log_std_max_final: float | None = None  # hi falls linearly to this over lr_decay_steps
     log_std_decay_start: int = 0  # ... starting at this step (before it, hi holds)
+    mean_bound_coef: float = 0.0  # c_b: penalty on a policy mean outside the action box [-1, 1]
     async_envs: bool = False  # step the environments in worker processes (both cores)
     rollout_workers: int | None = None  # k: k processes collect whole rollouts (ppo_workers.py)
     compile: bool | None = None  # torch.compile the minibatch loss; None: where it pays (see below)
@@ -116,6 +119,9 @@ class PPOConfig:
         if s and self.log_std_max_final is None:
             raise ValueError("PPOConfig.log_std_decay_start needs log_std_max_final (where σ's bound "
                              "falls to)")
+        c = self.mean_bound_coef
+        if isinstance(c, bool) or not isinstance(c, (int, float, np.floating)) or not 0.0 <= c < np.inf:
+            raise ValueError(f"PPOConfig.mean_bound_coef must be a finite number >= 0, got {c!r}")
         self.hidden = tuple(self.hidden)
 
 
@@ -245,7 +251,11 @@ class ActorCritic(nn.Module):
         ``log N(a; μ, σ²) = −½ ((a − μ)/σ)² − log σ − ½ log 2π`` per dimension. (The same
         as ``self.dist(obs).log_prob(act).sum(-1)``, written out: it is also faster.)
         """
-        z = (act - self.mu(obs)) / self.log_std.exp()
+        return self.log_prob_of_mean(self.mu(obs), act)
+
+    def log_prob_of_mean(self, mu: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        """:meth:`log_prob` from the means ``μ_θ(s)`` already computed."""
+        z = (act - mu) / self.log_std.exp()
         return (-0.5 * z**2 - self.log_std - _HALF_LOG_2PI).sum(-1)
 
     def entropy(self) -> torch.Tensor:
@@ -283,19 +293,37 @@ def clipped_value_loss(values: torch.Tensor, old_values: torch.Tensor, returns: 
     return 0.5 * loss.mean()
 
 
+def mean_bound_penalty(mu: torch.Tensor) -> torch.Tensor:
+    """``L^B = mean_i Σ_j max(0, |μ_j(s_i)| − 1)²``: how far the policy's means lie outside [−1, 1].
+
+    The environment clips actions to the box. Where a mean lies beyond it, nearly every sample
+    around it is clipped to the same full torque, the advantages cannot tell those samples apart,
+    and the surrogate has no gradient there to pull the mean back; the deterministic policy (the
+    mean, clipped) then applies full torque. ``PPOConfig.mean_bound_coef`` weighs this term.
+    """
+    return torch.relu(mu.abs() - 1.0).pow(2).sum(-1).mean()
+
+
 def ppo_loss(net: ActorCritic, obs, act, old_log_prob, advantages, returns, old_values, clip: float,
-             clip_value: float | None, vf_coef: float, ent_coef: float) -> tuple[torch.Tensor, torch.Tensor]:
+             clip_value: float | None, vf_coef: float, ent_coef: float,
+             bound_coef: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
     """The loss ``−L^CLIP + c_v L^V − c_e H`` of one minibatch (eqs. 27, 35 and the entropy bonus),
     with the minibatch's advantages normalized to mean 0 and std 1.
 
+    ``bound_coef`` c_b > 0 adds ``c_b L^B``, :func:`mean_bound_penalty`: it pulls means that
+    lie outside the action box back to where the advantages can move them.
+
     Returns ``(loss, diagnostics)``, the diagnostics a tensor in the order of :data:`DIAGNOSTICS`.
     """
-    log_prob = net.log_prob(obs, act)
+    mu = net.mu(obs)
+    log_prob = net.log_prob_of_mean(mu, act)
     adv = (advantages - advantages.mean()) / (advantages.std() + 1e-8)  # advantage normalization
     policy_loss = clipped_surrogate_loss(log_prob, old_log_prob, adv, clip)
     value_loss = clipped_value_loss(net.value(obs), old_values, returns, clip_value)
     entropy = net.entropy()
     loss = policy_loss + vf_coef * value_loss - ent_coef * entropy
+    if bound_coef:
+        loss = loss + bound_coef * mean_bound_penalty(mu)
     with torch.no_grad():
         log_ratio = log_prob - old_log_prob
         ratio = log_ratio.exp()
@@ -310,13 +338,14 @@ DIAGNOSTICS = ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fracti
 
 def ppo_minibatch_update(net: ActorCritic, optimizer: torch.optim.Optimizer, obs, act, old_log_prob,
                          advantages, returns, old_values, clip: float, clip_value: float | None,
-                         vf_coef: float, ent_coef: float, max_grad_norm: float) -> dict:
+                         vf_coef: float, ent_coef: float, max_grad_norm: float,
+                         bound_coef: float = 0.0) -> dict:
     """One gradient step of PPO on a minibatch; returns its diagnostics as floats.
 
     Minimizes :func:`ppo_loss` with the gradient's norm clipped to ``max_grad_norm``.
     """
     loss, diagnostics = ppo_loss(net, obs, act, old_log_prob, advantages, returns, old_values, clip,
-                                 clip_value, vf_coef, ent_coef)
+                                 clip_value, vf_coef, ent_coef, bound_coef)
     return _gradient_step(net, optimizer, loss, diagnostics, max_grad_norm)
 
 
@@ -354,10 +383,10 @@ def compiled_minibatch_update(fallback: bool = False) -> Callable:
     state = {"first": True}
 
     def update(net, optimizer, obs, act, old_log_prob, advantages, returns, old_values, clip,
-               clip_value, vf_coef, ent_coef, max_grad_norm):
+               clip_value, vf_coef, ent_coef, max_grad_norm, bound_coef=0.0):
         nonlocal loss_fn
         args = (net, obs, act, old_log_prob, advantages, returns, old_values, clip, clip_value,
-                vf_coef, ent_coef)
+                vf_coef, ent_coef, bound_coef)
         if state["first"]:
             state["first"] = False
             try:
@@ -530,6 +559,12 @@ def train(config: PPOConfig, progress: bool = True,
         obs_dim = env.single_observation_space.shape[0]
         act_space = env.single_action_space
     act_dim = act_space.shape[0]
+    bound_kw = {}
+    if cfg.mean_bound_coef:
+        if not (np.all(act_space.low == -1.0) and np.all(act_space.high == 1.0)):
+            raise ValueError(f"PPOConfig.mean_bound_coef penalizes means outside [-1, 1], but {cfg.env_id}'s "
+                             f"actions are in [{act_space.low}, {act_space.high}]")
+        bound_kw = {"bound_coef": float(cfg.mean_bound_coef)}
     net = ActorCritic(obs_dim, act_dim, cfg.hidden, cfg.log_std_init, cfg.log_std_bounds)
     if init is not None:  # continue from a trained agent: its weights and observation statistics
         net.load_state_dict(init.net.state_dict())
@@ -645,7 +680,8 @@ def train(config: PPOConfig, progress: bool = True,
                     mb = slice(start, start + cfg.batch_size)
                     stats = update_fn(net, optim, e_obs[mb], e_act[mb], e_logp[mb], e_adv[mb],
                                       e_ret[mb], e_val[mb], cfg.clip, cfg.clip_value,
-                                      cfg.vf_coef, cfg.ent_coef, cfg.max_grad_norm)
+                                      cfg.vf_coef, cfg.ent_coef, cfg.max_grad_norm,
+                                      **bound_kw)
                     for lst, key in ((kls, "approx_kl"), (clipfracs, "clip_fraction"),
                                      (pls, "policy_loss"), (vls, "value_loss"), (ents, "entropy")):
                         lst.append(float((stats or {}).get(key, float("nan"))))
