@@ -1,12 +1,16 @@
 """Walker recipe research (issue 23): one training run with overrides, held-out evaluations on the way.
 
-Trains ``ppo_walker.CONFIG`` with the round-2 recipe C on top (32 envs x 256 steps, minibatches
-of 512, lr 1e-3 annealed over 2M steps, the σ bound falling to e^-1.6) and then the JSON
-overrides given, on one core (torch with one thread; ``rollout_workers`` in the overrides uses
-more). Every ``--every`` updates it evaluates 10 deterministic episodes from seed 200 000 and
-logs the best average of 100 training episodes so far; from 1M steps on it saves a snapshot
-every ``--save-every`` updates. At the end: 100 deterministic episodes from seed 300 000. The
-record's evaluation seeds (1000...) are never used here: choices are made on these.
+Trains ``ppo_walker.PREVIOUS_CONFIG`` (the recipe before round 5) with the round-2 recipe C on
+top (32 envs x 256 steps, minibatches of 512, lr 1e-3 annealed over 2M steps, the σ bound
+falling to e^-1.6) and then the JSON overrides given, on one core (torch with one thread;
+``rollout_workers`` in the overrides uses more). Round 5's recipe is ``ppo_walker.CONFIG``
+itself: ``--overrides '{"n_envs": 16, "gamma": 0.99, "log_std_bounds": null,
+"log_std_max_final": null, "lr_decay_steps": 2293760, "rollout_workers": 2,
+"mean_bound_coef": 0.1}' --steps 2293760`` (MB1 in benchmarks/RESULTS.md). Every ``--every``
+updates it evaluates 10 deterministic episodes from seed 200 000 and logs the best average of
+100 training episodes so far; from 1M steps on it saves a snapshot every ``--save-every``
+updates. At the end: 100 deterministic episodes from seed 300 000. The record's evaluation
+seeds (1000...) are never used here: choices are made on these.
 
     PYTHONPATH=$PWD python benchmarks/walker_research.py NAME SEED [--overrides JSON] \\
         [--steps 1998848] [--every 25] [--save-every 12] [--out /tmp/walker_research]
@@ -71,7 +75,8 @@ def main() -> None:
     over = json.loads(args.overrides)
     if over.get("log_std_bounds") is not None:
         over["log_std_bounds"] = tuple(over["log_std_bounds"])
-    cfg = ppo.PPOConfig(**{**pw.CONFIG, **RECIPE_C, **over, "total_steps": args.steps, "seed": args.seed})
+    cfg = ppo.PPOConfig(**{**pw.PREVIOUS_CONFIG, **RECIPE_C, **over, "total_steps": args.steps,
+                           "seed": args.seed})
     args.out.mkdir(parents=True, exist_ok=True)
     print(cfg, flush=True)
     t0, eval_seconds = time.perf_counter(), [0.0]

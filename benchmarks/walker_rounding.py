@@ -6,7 +6,7 @@ This script stands in for other machines: it multiplies every weight of the ship
 ``1 + 2**-23 * z`` (``z`` standard normal, drawn with ``torch.Generator().manual_seed(k)``), a
 change of about one float32 unit in the last place, and evaluates the record's 100 episodes
 (seeds 1000...) for each ``k``, after the unperturbed weights. Lecture 04's full-mode check
-(mean >= 295, at most 2 falls) is what every row must pass.
+(mean >= 300, at most 2 falls) is what every row must pass.
 
     python benchmarks/walker_rounding.py [--draws 1 2 3 4 5 6 7 8]
 """
@@ -44,7 +44,7 @@ def main() -> None:
         t = time.perf_counter()
         r = ppo.evaluate(perturbed(k), episodes=ppo_walker.EVAL_EPISODES, seed=ppo_walker.EVAL_SEED)
         falls = int((r < 0).sum())
-        verdict = "passes" if r.mean() >= 295 and falls <= 2 else "FAILS"
+        verdict = "passes" if r.mean() >= 300 and falls <= 2 else "FAILS"
         print(f"{'unperturbed' if k == 0 else f'draw {k}':>11}: {r.mean():.2f} ± {r.std():.2f}, lowest "
               f"{r.min():.1f}, falls {falls}, below 300 {(r < 300).sum()}; lecture 04's check {verdict} "
               f"({time.perf_counter() - t:.0f} s)", flush=True)

@@ -21,30 +21,43 @@ def test_ppo_walker_checkpoint_walks():
     for key in ("command", "seed", "steps", "eval_mean_return", "eval_std_return",
                 "max_average_reward", "max_episode_reward", "training_episodes"):
         assert key in rec
-    # the shipped record predates ppo_walker.train's minutes (and steps/s); a retrained one has them
-    assert "wall_time_minutes" in rec or "wall_time_hours" in rec
     assert rec["command"].startswith("rlcourse train ppo-walker") and rec["eval_episodes"] == 100
     assert rec["eval_seed"] == ppo_walker.EVAL_SEED
-    # issue 5: >= 300 over the 100 evaluation episodes (the env's "solved"). On the paper's own
-    # metric (best average of 100 consecutive training episodes) the shipped run stays below
-    # Boosted PPO's 252 (issue 23's target, not met by this checkpoint): lecture 04 says so.
+    # issue 23: solved (>= 300 over the 100 evaluation episodes, the env's threshold) from scratch
+    # in at most 10 minutes of training on two cores, and ahead of the paper's Boosted PPO (252)
+    # on its own metric, the best average of 100 consecutive training episodes
     assert rec["eval_mean_return"] >= 300 and rec["eval_std_return"] > 0
-    assert 0 < rec["max_average_reward"] < rec["eval_mean_return"]
-    cfg = {**ppo_walker.CONFIG, "hidden": list(ppo_walker.CONFIG["hidden"]),
-           "log_std_bounds": list(ppo_walker.CONFIG["log_std_bounds"])}
+    assert 0 < rec["wall_time_minutes"] <= 10
+    assert rec["steps_per_second"] == pytest.approx(rec["steps"] / (60 * rec["wall_time_minutes"]), rel=0.01)
+    assert 252 < rec["max_average_reward"] <= rec["max_episode_reward"]
+    assert 0 <= rec["eval_falls"] <= 2 and (rec["eval_falls"] == 0) == (rec["eval_min_return"] >= 0)
+    cfg = {**ppo_walker.CONFIG, "hidden": list(ppo_walker.CONFIG["hidden"])}
     assert rec["config"] == cfg  # the record was made by today's recipe
     assert rec["steps"] == ppo_walker.CONFIG["total_steps"]  # the recipe's full budget
     assert len(rec["curve"]["steps"]) == rec["steps"] // (cfg["n_envs"] * cfg["n_steps"])
 
 
+def test_the_recipe_reproduces_the_start_of_the_shipped_run():
+    """``rlcourse train ppo-walker``'s first updates, run again: the record's curve, step for step."""
+    torch.set_num_threads(1)
+    rec = ppo_walker.record()
+    k = 6
+    cfg = ppo.PPOConfig(**{**ppo_walker.CONFIG, "seed": rec["seed"],
+                           "total_steps": k * ppo_walker.ROLLOUT})
+    _, h = ppo.train(cfg, progress=False)
+    assert h["steps"] == rec["curve"]["steps"][:k]
+    np.testing.assert_allclose(h["episode_return"], rec["curve"]["episode_return"][:k], rtol=1e-6)
+
+
 def test_ppo_walker_checkpoint_on_all_100_record_episodes():
     # Lecture 04's full-mode check, in CI: the same weights walk a little differently where the
-    # last bit of a product rounds differently (309.7 with no fall on the recording machine,
-    # 302.4 with one fall here; benchmarks/walker_rounding.py), so the check is what held under
-    # every rounding measured, not the record's exact score.
+    # last bit of a product rounds differently (the previous checkpoint: 309.7 with no fall where
+    # it was recorded, 302.4 with one fall here; this one 306.9-312.5 with no fall under 8 draws
+    # of benchmarks/walker_rounding.py), so the check is what held under every rounding measured
+    # (solved, at most 2 falls), not the record's exact score.
     torch.set_num_threads(1)
     returns = ppo.evaluate(ppo_walker.load(), episodes=ppo_walker.EVAL_EPISODES, seed=ppo_walker.EVAL_SEED)
-    assert returns.mean() >= 295 and (returns < 0).sum() <= 2, (returns.mean(), np.sort(returns)[:5])
+    assert returns.mean() >= 300 and (returns < 0).sum() <= 2, (returns.mean(), np.sort(returns)[:5])
 
 
 def test_ppo_walker_evaluate_takes_episodes_and_seed():
@@ -75,13 +88,14 @@ def test_walk_takes_the_return_apart_and_says_how_it_ended():
     sits = ppo_walker.walk(Fixed(), seed=3)
     assert sits["end"] == "time limit" and sits["steps"] == 1600 and sits["fall"] == 0
     assert sits["torque"] == pytest.approx(-1600 * 0.00035 * 80 * 2.0)  # the env's torque cost
+    assert sits["full_torque"] == 0.0
 
     class Flail:  # full torque forward on every joint: falls
         def act(self, obs):
             return np.ones((len(obs), 4))
 
     flail = ppo_walker.walk(Flail(), seed=3)
-    assert flail["end"] == "falling" and flail["fall"] == -100
+    assert flail["end"] == "falling" and flail["fall"] == -100 and flail["full_torque"] == 1.0
     parts = flail["forward"] + flail["hull"] + flail["torque"] + flail["fall"]
     assert flail["return"] == pytest.approx(parts, abs=1e-6)
 

@@ -20,26 +20,37 @@ RECORD = HERE / "ppo_walker.json"
 EVAL_SEED = 1_000
 EVAL_EPISODES = 100
 
-#: The configuration of the shipped checkpoint: rl-zoo's hyperparameters for the walker
-#: (32 envs x 2048 steps, minibatch 64, lr 3e-4, gamma 0.999, clip 0.18), with two changes:
-#: log sigma kept at or below -0.7 from the start (sigma <= 0.50; without the bound our
-#: 10M-step zoo run let sigma grow again after 3M steps and its deterministic walker got worse)
-#: and the lr annealed linearly on a 76-update (about 5M-step) schedule; training stops after
-#: 52 updates = 3,407,872 steps. The update count was picked on 20 held-out episodes
-#: (seeds 200000...), not on the evaluation seeds (benchmarks/RESULTS.md).
-ROLLOUT = 32 * 2048
-CONFIG = dict(env_id="BipedalWalker-v3", n_envs=32, n_steps=2048, total_steps=52 * ROLLOUT,
-              gamma=0.999, lam=0.95, n_epochs=10, batch_size=64, lr=3e-4, anneal_lr=True,
-              lr_decay_steps=76 * ROLLOUT, clip=0.18, ent_coef=0.0, vf_coef=0.5,
+#: The configuration of the shipped checkpoint (issue 23's recipe, benchmarks/RESULTS.md round 5):
+#: 16 envs x 256 steps, minibatches of 512, 10 epochs, lr 1e-3 annealed to zero over the run's
+#: 560 updates (2,293,760 steps), gamma 0.99 (it learns to walk within about 0.6M steps), sigma
+#: free, and a penalty on policy means outside the action box (``mean_bound_coef``): without it
+#: the means drift beyond [-1, 1], where every action is clipped to full torque and the surrogate
+#: has no gradient, and the deterministic walker pays 65-80 in torque instead of about 50. Two
+#: worker processes collect the rollouts (``rollout_workers=2``: both cores busy). Chosen on
+#: held-out episodes (seeds 200000... and 300000...), never on the evaluation seeds.
+ROLLOUT = 16 * 256
+CONFIG = dict(env_id="BipedalWalker-v3", n_envs=16, n_steps=256, total_steps=560 * ROLLOUT,
+              gamma=0.99, lam=0.95, n_epochs=10, batch_size=512, lr=1e-3, anneal_lr=True,
+              lr_decay_steps=560 * ROLLOUT, clip=0.18, ent_coef=0.0, vf_coef=0.5,
               max_grad_norm=0.5, norm_obs=True, norm_reward=True, hidden=(64, 64),
-              log_std_bounds=(-5.0, -0.7))
+              log_std_bounds=None, mean_bound_coef=0.1, rollout_workers=2)
+
+#: The previous shipped recipe (2026-12-13: 309.7 over the evaluation episodes after 3.4M steps
+#: in 21.7 min on one core): rl-zoo's hyperparameters for the walker (32 envs x 2048 steps,
+#: minibatch 64, lr 3e-4, gamma 0.999, clip 0.18), log sigma kept at or below -0.7, the lr
+#: annealed on a 76-update schedule, stopped after 52 updates. Kept for the research script.
+PREVIOUS_CONFIG = dict(env_id="BipedalWalker-v3", n_envs=32, n_steps=2048, total_steps=52 * 32 * 2048,
+                       gamma=0.999, lam=0.95, n_epochs=10, batch_size=64, lr=3e-4, anneal_lr=True,
+                       lr_decay_steps=76 * 32 * 2048, clip=0.18, ent_coef=0.0, vf_coef=0.5,
+                       max_grad_norm=0.5, norm_obs=True, norm_reward=True, hidden=(64, 64),
+                       log_std_bounds=(-5.0, -0.7))
 
 
 #: What lecture 04 trains live (its budget set by the notebook): 16 envs x 256 steps, minibatches
-#: of 512, lr 1e-3 annealed over 6M steps, gamma 0.99, no bound on sigma. It rises above the
-#: random policy within about 131k steps (fast mode) and walks after 1-2M, but its sigma
-#: collapses and it falls more often than :data:`CONFIG`'s walker (benchmarks/RESULTS.md).
-LECTURE_CONFIG = {**CONFIG, "n_envs": 16, "n_steps": 256, "batch_size": 512, "lr": 1e-3,
+#: of 512, lr 1e-3 annealed over 6M steps, gamma 0.99, no bound on sigma, in one process. It rises
+#: above the random policy within about 131k steps (fast mode) and walks after 0.4-1M, but it
+#: falls more often than :data:`CONFIG`'s walker (benchmarks/RESULTS.md).
+LECTURE_CONFIG = {**PREVIOUS_CONFIG, "n_envs": 16, "n_steps": 256, "batch_size": 512, "lr": 1e-3,
                   "lr_decay_steps": 6_000_000, "gamma": 0.99, "log_std_bounds": None}
 
 
@@ -101,7 +112,7 @@ def train(seed: int = 0, out_dir: Path = HERE, progress: bool = True, **override
         "date": time.strftime("%Y-%m-%d"), "config": {**CONFIG, **overrides, "hidden": list(cfg.hidden)},
         "eval_episodes": EVAL_EPISODES, "eval_seed": EVAL_SEED,
         "eval_mean_return": float(returns.mean()), "eval_std_return": float(returns.std()),
-        "eval_min_return": float(returns.min()),
+        "eval_min_return": float(returns.min()), "eval_falls": int((returns < 0).sum()),
         "max_average_reward": moving_average_max(history["all_returns"]),
         "max_episode_reward": float(np.max(history["all_returns"])),
         "training_episodes": len(history["all_returns"]),
@@ -152,8 +163,10 @@ def walk(agent, seed: int = EVAL_SEED, n_envs: int = 10) -> dict:
     ``BipedalWalker-v3`` pays each step the change of ``130 x / SCALE`` (moving forward) and of
     ``−5 |hull angle|`` (tilting the hull), minus ``0.00035 · 80 · Σ |a_j|`` (torque), and
     replaces all of it by −100 on a fall. Returns ``return``, ``steps``, the parts
-    ``forward``, ``hull``, ``torque`` and ``fall`` (their sum is the return), and ``end``:
-    ``"falling"`` or ``"arriving"`` (both terminations) or ``"time limit"`` (a truncation).
+    ``forward``, ``hull``, ``torque`` and ``fall`` (their sum is the return), ``end``:
+    ``"falling"`` or ``"arriving"`` (both terminations) or ``"time limit"`` (a truncation),
+    and ``full_torque``: the share of the walk's (step, joint) pairs at full torque, ``|a_j| = 1``
+    (a policy mean at or beyond the action box's edge).
     The return is that of ``ppo.evaluate(agent, 1, seed, n_envs=n_envs)``, bit for bit.
     """
     import gymnasium as gym
@@ -165,12 +178,14 @@ def walk(agent, seed: int = EVAL_SEED, n_envs: int = 10) -> dict:
     w = env.unwrapped
     x, angle = w.hull.position[0], w.hull.angle
     out = {"return": 0.0, "steps": 0, "forward": 0.0, "hull": 0.0, "torque": 0.0, "fall": 0.0}
+    full = 0
     while True:
         # in a batch of the shape ppo.evaluate uses, so that this walk is its episode, bit for bit
         a = agent.act(np.repeat(obs[None], n_envs, axis=0))[0]
         obs, r, terminated, truncated, _ = env.step(a)
         out["return"] += r
         out["steps"] += 1
+        full += int((np.abs(a) >= 1.0).sum())
         if terminated and (w.game_over or w.hull.position[0] < 0):
             out["fall"] += r
             out["end"] = "falling"
@@ -183,6 +198,7 @@ def walk(agent, seed: int = EVAL_SEED, n_envs: int = 10) -> dict:
             out["end"] = "arriving" if terminated else "time limit"
             break
     env.close()
+    out["full_torque"] = full / (out["steps"] * env.action_space.shape[0])
     return {k: (float(v) if isinstance(v, float) else v) for k, v in out.items()}
 
 
