@@ -392,9 +392,9 @@ def test_mean_bound_coef_is_checked():
 
 def test_compiled_update_applies_the_mean_bound_penalty():
     torch.manual_seed(5)
-    nets = [ActorCritic(3, 2, hidden=(16, 16)) for _ in range(2)]
-    nets[1].load_state_dict(nets[0].state_dict())
+    nets = [ActorCritic(3, 2, hidden=(16, 16)) for _ in range(3)]
     for n in nets:
+        n.load_state_dict(nets[0].state_dict())
         with torch.no_grad():
             n.mu[-1].bias.fill_(2.0)
     opts = [torch.optim.Adam(n.parameters(), lr=3e-3, eps=1e-5) for n in nets]
@@ -405,6 +405,10 @@ def test_compiled_update_applies_the_mean_bound_penalty():
     for _ in range(5):
         for f, n, o in zip(fns, nets, opts):
             f(n, o, *args, bound_coef=0.5)
+        ppo.ppo_minibatch_update(nets[2], opts[2], *args)  # the same steps without the penalty
     for (k, a), b in zip(nets[0].state_dict().items(), nets[1].state_dict().values()):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5, msg=k)
-    assert nets[1].mu[-1].bias.max().item() < 2.0  # the penalty moved the means in
+    # the penalty moved the compiled run's means in, further than the surrogate alone did
+    with torch.no_grad():
+        penalized, plain = nets[1].mu(obs), nets[2].mu(obs)
+    assert (plain.abs().mean() - penalized.abs().mean()).item() > 1e-3
