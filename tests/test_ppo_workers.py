@@ -89,3 +89,119 @@ def test_rollout_workers_and_async_envs_exclude_each_other():
     with pytest.raises(ValueError, match="choose one"):
         ppo.PPOConfig(env_id="Pendulum-v1", n_envs=8, n_steps=16, batch_size=16, rollout_workers=2,
                       async_envs=True)
+
+
+# ---- overlap_rollouts: the next rollout collected while the learner updates -----------------
+
+_PENDULUM = dict(env_id="Pendulum-v1", n_envs=8, n_steps=128, total_steps=40_960, batch_size=256,
+                 lr=2e-3, n_epochs=10, gamma=0.95, lam=0.95, seed=3, anneal_lr=True, rollout_workers=2)
+
+
+def _lag_probe(cfg):
+    """Train ``cfg`` with an update function that, at the first minibatch of every update, keeps
+    the weights the learner starts the update from and the log-probabilities it is given."""
+    per_update = cfg["n_epochs"] * cfg["n_envs"] * cfg["n_steps"] // cfg["batch_size"]
+    calls, starts, batches = [0], [], []
+
+    def update_fn(net, optim, obs, act, logp, *args, **kwargs):
+        if calls[0] % per_update == 0:
+            starts.append({k: v.detach().clone() for k, v in net.state_dict().items()})
+            batches.append((obs.clone(), act.clone(), logp.clone()))
+        calls[0] += 1
+        return ppo.ppo_minibatch_update(net, optim, obs, act, logp, *args, **kwargs)
+
+    ppo.train(ppo.PPOConfig(**cfg), progress=False, update_fn=update_fn)
+    net = ppo.ActorCritic(3, 1, ppo.PPOConfig(**cfg).hidden)
+
+    def logp_under(state, batch):
+        net.load_state_dict(state)
+        with torch.no_grad():
+            return net.log_prob(batch[0], batch[1]).numpy()
+
+    return starts, batches, logp_under
+
+
+def test_overlapped_rollouts_come_from_the_policy_one_update_earlier():
+    """Without overlap every update's data were collected by the weights it starts from (ratio
+    1 at the first minibatch); with overlap, update k's data come from the weights update k - 1
+    started from (one update of lag), and the update is given those log-probabilities."""
+    torch.set_num_threads(1)
+    cfg = {**_PENDULUM, "total_steps": 4 * 8 * 128}
+    starts, batches, logp_under = _lag_probe(cfg)
+    assert len(starts) == 4
+    for k in range(4):
+        np.testing.assert_allclose(logp_under(starts[k], batches[k]), batches[k][2].numpy(), atol=1e-5)
+    starts, batches, logp_under = _lag_probe({**cfg, "overlap_rollouts": True})
+    np.testing.assert_allclose(logp_under(starts[0], batches[0]), batches[0][2].numpy(), atol=1e-5)
+    for k in range(1, 4):
+        np.testing.assert_allclose(logp_under(starts[k - 1], batches[k]), batches[k][2].numpy(), atol=1e-5)
+        gap = np.abs(logp_under(starts[k], batches[k]) - batches[k][2].numpy()).max()
+        assert gap > 1e-3, f"update {k}: the data look collected by the current weights ({gap})"
+
+
+def test_training_with_overlapped_rollouts_is_deterministic_and_learns():
+    torch.set_num_threads(1)
+    # 80 updates, not 40: the lag slows learning down (40 updates reach about -900 from -1250
+    # with the overlap and about -220 without; 80 updates about -340 and -250)
+    cfg = {**_PENDULUM, "overlap_rollouts": True, "total_steps": 81_920}
+    a1, h1 = ppo.train(ppo.PPOConfig(**cfg), progress=False)
+    a2, h2 = ppo.train(ppo.PPOConfig(**cfg), progress=False)
+    assert h1["all_returns"] == h2["all_returns"] and h1["value_loss"] == h2["value_loss"]
+    for p, q in zip(a1.net.parameters(), a2.net.parameters()):
+        assert torch.equal(p, q)
+    n_obs = 8 + cfg["total_steps"]  # every observation taken in once, none twice
+    assert a1.obs_norm.rms.count == pytest.approx(1e-4 + n_obs)
+    assert len(h1["steps"]) == cfg["total_steps"] // (8 * 128)
+    first, last = np.mean(h1["all_returns"][:8]), np.mean(h1["all_returns"][-8:])
+    assert last > first + 500, (first, last)
+
+
+def test_a_run_stopped_during_an_overlapped_rollout_shuts_its_workers_down_cleanly(monkeypatch):
+    """An error in the callback while the next rollout is in flight: the workers still take
+    "close" and exit by themselves (exit code 0), rather than being terminated."""
+    import course_lib.algos.ppo_workers as pw
+
+    torch.set_num_threads(1)
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def stop(history, agent):
+        assert seen == [] and len(history["steps"]) == 1
+        raise Stop("the student pressed stop")
+
+    class Spied(pw.RolloutWorkers):  # train() imports the class when it runs: it gets this one
+        def close(self):
+            if not self.closed:
+                seen.append((self, self.pending))
+            super().close()
+
+    monkeypatch.setattr(pw, "RolloutWorkers", Spied)
+    with pytest.raises(Stop):
+        ppo.train(ppo.PPOConfig(**{**_PENDULUM, "overlap_rollouts": True}), progress=False, callback=stop)
+    ((w, pending),) = seen
+    assert pending, "the next rollout was in flight when the run stopped"
+    assert w.closed and not w.pending
+    assert [p.exitcode for p in w._procs] == [0, 0]
+
+
+def test_rollout_workers_start_and_finish_must_alternate():
+    w = RolloutWorkers("Pendulum-v1", 4, 2, 0, (16, 16))
+    try:
+        with pytest.raises(RuntimeError, match="no rollout was started"):
+            w.finish()
+        w.start(_net(), None, 8, update=0)
+        with pytest.raises(RuntimeError, match="not finished"):
+            w.start(_net(), None, 8, update=1)
+        data, _ = w.finish()
+        assert data["obs"].shape == (8, 4, 3)
+    finally:
+        w.close()
+
+
+@pytest.mark.parametrize("bad, match", [(dict(overlap_rollouts=True), "needs rollout_workers"),
+                                        (dict(overlap_rollouts=1, rollout_workers=2), "True or False")])
+def test_overlap_rollouts_needs_workers_and_a_boolean(bad, match):
+    with pytest.raises(ValueError, match=match):
+        ppo.PPOConfig(env_id="Pendulum-v1", n_envs=8, n_steps=16, batch_size=16, **bad)

@@ -86,6 +86,7 @@ class PPOConfig:
     mean_bound_coef: float = 0.0  # c_b: penalty on a policy mean outside the action box [-1, 1]
     async_envs: bool = False  # step the environments in worker processes (both cores)
     rollout_workers: int | None = None  # k: k processes collect whole rollouts (ppo_workers.py)
+    overlap_rollouts: bool = False  # the workers collect the next rollout during the update
     compile: bool | None = None  # torch.compile the minibatch loss; None: where it pays (see below)
     env_kwargs: dict = field(default_factory=dict)
     seed: int = 0
@@ -108,6 +109,12 @@ class PPOConfig:
                               or not 1 <= k <= self.n_envs):
             raise ValueError(f"PPOConfig.rollout_workers must be None or an integer from 1 to "
                              f"n_envs = {self.n_envs}, got {k!r}")
+        if not isinstance(self.overlap_rollouts, (bool, np.bool_)):
+            raise ValueError(f"PPOConfig.overlap_rollouts must be True or False, "
+                             f"got {self.overlap_rollouts!r}")
+        if self.overlap_rollouts and k is None:
+            raise ValueError("PPOConfig.overlap_rollouts needs rollout_workers (the processes that "
+                             "collect the next rollout while the learner updates)")
         if k is not None and self.async_envs:
             raise ValueError("PPOConfig: rollout_workers and async_envs are two ways of using the "
                              "cores; choose one")
@@ -627,7 +634,7 @@ def train(config: PPOConfig, progress: bool = True,
             if workers is not None:
                 finished += _collect_in_workers(workers, net, obs_norm, ret_rms, running_ret, update, cfg,
                                                 buf_obs, buf_act, buf_logp, buf_rew, buf_val, buf_next_val,
-                                                buf_term, buf_trunc)
+                                                buf_term, buf_trunc, last=update + 1 == n_updates)
             else:
                 x = torch.as_tensor(obs)
                 with torch.no_grad():
@@ -718,12 +725,23 @@ def train(config: PPOConfig, progress: bool = True,
 
 
 def _collect_in_workers(workers, net, obs_norm, ret_rms, running_ret, update, cfg, buf_obs, buf_act,
-                        buf_logp, buf_rew, buf_val, buf_next_val, buf_term, buf_trunc) -> list:
+                        buf_logp, buf_rew, buf_val, buf_next_val, buf_term, buf_trunc, last: bool) -> list:
     """Step 1 with ``rollout_workers``: the workers collect the rollout (ppo_workers.py); here the
     observation statistics and the reward scaling then take the rollout's steps in order, as the
-    in-process loop does step by step. Fills the buffers; returns the finished episodes."""
-    stats = (obs_norm.rms.mean.copy(), obs_norm.rms.var.copy()) if obs_norm.enabled else None
-    data, finished = workers.rollout(net, stats, cfg.n_steps, update)
+    in-process loop does step by step. Fills the buffers; returns the finished episodes.
+
+    With ``overlap_rollouts`` the rollout of this update was started during the previous one,
+    and before returning this starts the next (unless ``last``): the workers collect it with the
+    weights as they are now, before this update's epochs, while the learner runs them. The data
+    of update k then come from the policy of update k - 1, one update of lag; the ratio of
+    eq. (26) is taken against the log-probabilities the workers recorded, so the clipped
+    objective stays an objective about the policy that collected the data."""
+    def stats_now():
+        return (obs_norm.rms.mean.copy(), obs_norm.rms.var.copy()) if obs_norm.enabled else None
+
+    if not (cfg.overlap_rollouts and workers.pending):
+        workers.start(net, stats_now(), cfg.n_steps, update)
+    data, finished = workers.finish()
     rew = data["rew"]
     for t in range(cfg.n_steps):
         if obs_norm.enabled:
@@ -738,6 +756,8 @@ def _collect_in_workers(workers, net, obs_norm, ret_rms, running_ret, update, cf
                      (buf_next_val, "next_val"), (buf_rew, "rew"), (buf_term, "term"),
                      (buf_trunc, "trunc")):
         buf.copy_(torch.as_tensor(data[key]))
+    if cfg.overlap_rollouts and not last:
+        workers.start(net, stats_now(), cfg.n_steps, update + 1)
     return [(ret, length) for _t, _env, ret, length in finished]
 
 

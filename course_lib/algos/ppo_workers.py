@@ -18,6 +18,15 @@ seeded by ``(seed, update, worker)``. The results depend on ``k``, never on the 
 number of cores. The workers are started the platform's default way (``fork`` on Linux, as
 torch's own ``DataLoader`` workers are, so a script needs no ``if __name__ == "__main__"``
 guard there); each sets torch to one thread.
+
+``PPOConfig(overlap_rollouts=True)`` keeps both cores busy during the update too: as soon as a
+rollout is in, the learner starts the next one (:meth:`RolloutWorkers.start`) with the weights
+it has *before* its epochs on the rollout just in, and takes it (:meth:`RolloutWorkers.finish`)
+at the next update. Update k then learns from data that the policy of update k - 1 collected:
+one update of policy lag. PPO's ratio (eq. (26)) divides by the log-probabilities the workers
+recorded, those of the policy that acted, so the clipped objective still bounds how far the new
+policy moves from the one that collected the data; it starts an update away from 1, not at 1.
+The results depend on the lag, never on which process happens to finish first.
 """
 
 from __future__ import annotations
@@ -102,6 +111,13 @@ def _worker(conn, env_id: str, env_kwargs: dict, first: int, n: int, hidden: tup
 class RolloutWorkers(WorkerPool):
     """``n_envs`` copies of ``env_id`` in ``n_workers`` processes that collect whole rollouts."""
 
+    _pending = False  # a rollout started and not yet finished
+
+    @property
+    def pending(self) -> bool:
+        """Whether a rollout was started (:meth:`start`) and not yet taken (:meth:`finish`)."""
+        return self._pending
+
     def __init__(self, env_id: str, n_envs: int, n_workers: int, seed: int, hidden: tuple,
                  env_kwargs: dict | None = None):
         if isinstance(n_workers, bool) or not isinstance(n_workers, int) or not 1 <= n_workers <= n_envs:
@@ -122,7 +138,7 @@ class RolloutWorkers(WorkerPool):
             child.close()
             self._conns.append(parent)
             self._procs.append(p)
-        self.closed = False
+        self.closed, self._pending = False, False
         self.initial_obs = np.concatenate([self._recv(c) for c in self._conns])
 
     def _recv(self, conn):
@@ -131,6 +147,27 @@ class RolloutWorkers(WorkerPool):
         except EOFError:
             raise RuntimeError("a PPO rollout worker died (see its error above)") from None
 
+    def start(self, net, stats: tuple | None, T: int, update: int) -> None:
+        """Send every worker ``net``'s current weights and let it collect a rollout of ``T``
+        steps; returns at once (:meth:`finish` waits for the result). At most one in flight."""
+        if self._pending:
+            raise RuntimeError("RolloutWorkers.start: the previous rollout was not finished")
+        state = {k: v.detach().clone() for k, v in net.state_dict().items()}
+        for k, conn in enumerate(self._conns):
+            noise_seed = int(np.random.SeedSequence([self.seed, update, k]).generate_state(1)[0])
+            conn.send(("rollout", (state, net.bounds, stats, T, noise_seed)))
+        self._pending = True
+
+    def finish(self) -> tuple[dict, list]:
+        """Wait for the rollout :meth:`start` began; returns what :meth:`rollout` returns."""
+        if not self._pending:
+            raise RuntimeError("RolloutWorkers.finish: no rollout was started")
+        self._pending = False
+        parts = [self._recv(conn) for conn in self._conns]
+        data = {k: np.concatenate([p[0][k] for p in parts], axis=1) for k in FIELDS}
+        finished = sorted(e for p in parts for e in p[1])
+        return data, finished
+
     def rollout(self, net, stats: tuple | None, T: int, update: int) -> tuple[dict, list]:
         """One rollout of ``T`` steps of every environment with ``net``'s current weights.
 
@@ -138,11 +175,15 @@ class RolloutWorkers(WorkerPool):
         Returns the fields of :data:`FIELDS` as arrays of shape ``(T, n_envs, ...)`` and the
         finished episodes ``(t, env, return, length)`` sorted by step, then environment.
         """
-        state = {k: v.detach().clone() for k, v in net.state_dict().items()}
-        for k, conn in enumerate(self._conns):
-            noise_seed = int(np.random.SeedSequence([self.seed, update, k]).generate_state(1)[0])
-            conn.send(("rollout", (state, net.bounds, stats, T, noise_seed)))
-        parts = [self._recv(conn) for conn in self._conns]
-        data = {k: np.concatenate([p[0][k] for p in parts], axis=1) for k in FIELDS}
-        finished = sorted(e for p in parts for e in p[1])
-        return data, finished
+        self.start(net, stats, T, update)
+        return self.finish()
+
+    def close(self):
+        if self._pending and not self.closed:  # a rollout in flight: take it, so no worker
+            self._pending = False              # blocks on sending it and misses "close"
+            for conn in self._conns:
+                try:
+                    conn.recv()
+                except (EOFError, OSError):
+                    pass
+        super().close()
