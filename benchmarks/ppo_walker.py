@@ -18,7 +18,9 @@ forces the eager update. Our rollouts are collected by two worker processes, eac
 half of the environments with its own copy of the policy (``PPOConfig(rollout_workers=2)``,
 :mod:`course_lib.algos.ppo_workers`); ``--collect async`` steps the environments in
 :class:`course_lib.envs.vector.ParallelVectorEnv` workers and computes the actions in the main
-process (identical results to ``--collect sync``, everything in one process). SB3 uses
+process (identical results to ``--collect sync``, everything in one process); ``--collect
+overlap`` has the two workers collect the next rollout while the learner updates
+(``overlap_rollouts=True``, one update of policy lag, as the shipped recipe does). SB3 uses
 rl-zoo's default ``DummyVecEnv``.
 Needs the ``bench`` extra (stable-baselines3).
 
@@ -63,7 +65,8 @@ def evaluate_policy(act, episodes: int, seed: int) -> np.ndarray:
     return total
 
 
-COLLECT = {"workers": {"rollout_workers": 2}, "async": {"async_envs": True}, "sync": {}}
+COLLECT = {"workers": {"rollout_workers": 2}, "overlap": {"rollout_workers": 2, "overlap_rollouts": True},
+           "async": {"async_envs": True}, "sync": {}}
 
 
 def run_ours(steps: int, eval_every: int, episodes: int, seed: int, collect: str = "workers",
@@ -201,10 +204,15 @@ def main() -> None:
             if args.only in (None, "ours") else none)
     sb3 = (run_sb3(args.steps, args.eval_every, args.episodes, args.seed)
            if args.only in (None, "sb3") else none)
-    import stable_baselines3
+    try:  # only its version, for the report (--only ours runs without it)
+        import stable_baselines3
+
+        sb3_version = stable_baselines3.__version__
+    except ImportError:
+        sb3_version = "not installed"
 
     print(f"\n{datetime.date.today()}  {platform.machine()}, {os.cpu_count()} CPUs, torch "
-          f"{torch.__version__}, stable-baselines3 {stable_baselines3.__version__}")
+          f"{torch.__version__}, stable-baselines3 {sb3_version}")
     print(f"PPO on BipedalWalker-v3, rl-zoo hyperparameters, {args.steps:,} steps, seed {args.seed}; "
           f"ours: {collect} ({COLLECT[collect] or 'SyncVectorEnv'}), "
           f"{'compiled' if ours['compiled'] else 'eager'} update{'' if ours['steps'] else ' (not run)'}, "
