@@ -20,7 +20,7 @@ half of the environments with its own copy of the policy (``PPOConfig(rollout_wo
 :class:`course_lib.envs.vector.ParallelVectorEnv` workers and computes the actions in the main
 process (identical results to ``--collect sync``, everything in one process); ``--collect
 overlap`` has the two workers collect the next rollout while the learner updates
-(``overlap_rollouts=True``, one update of policy lag, as the shipped recipe does). SB3 uses
+(``overlap_rollouts=True``, one update of policy lag; RESULTS round 6). SB3 uses
 rl-zoo's default ``DummyVecEnv``.
 Needs the ``bench`` extra (stable-baselines3).
 
